@@ -301,22 +301,26 @@ class Executive:
         self.counters: dict[str, int] = {"tpdo_missed": 0, "torque_invalid_cycles": 0, "arm_refused": 0,
                                          "resets": 0}
         self.pending_faults: list[dict[str, Any]] = []  # drives found faulted by configure()
+        self._started = False  # NMT start sent (by the first arm() after configure())
         self._disable_first: list[int] = []  # axes armed from QUICK STOP ACTIVE: disabled, then enabled
         self._unacknowledged: list[Fault] = []  # faults since the last (explicit) arm
 
     # -- lifecycle (blocking, outside the cycle) --------------------------------------------------------
     def configure(self, waiter: Waiter, *, boot_timeout_s: float, reset_faults: bool = False) -> None:
-        """NMT boot, SDO configuration of every drive (checked), NMT start, drive health check.
+        """NMT boot, SDO configuration of every drive (checked), drive health check; no NMT start yet.
 
-        The health check runs `observe_cycles` cycles with every axis held (quick stop requested: no
-        fault reset, no enabling) and reads each drive's state from its TPDO: a drive in FAULT (or
-        FAULT REACTION ACTIVE) or with the warning bit set (statusword bit 7: an active error, e.g.
-        the loss of SYNC or of the master's heartbeat it reacted to) is listed in `pending_faults`, and
-        `arm()` then refuses without an explicit reset. (A drive whose heartbeat consumer saw the
-        master's heartbeat stop holds that error after a clean stop too, once 0x1016's time has passed:
-        the drive side cannot tell a crash from a stop, so both need the reset.) `reset_faults=True` is
-        that reset at boot: NMT reset node (the drives' application and error state restart) instead of
-        reset communication.
+        The health check reads each drive's statusword, position and velocity over SDO
+        (`master.read_drive_states`): a drive in FAULT (or FAULT REACTION ACTIVE) or with the warning bit
+        set (statusword bit 7: an active error, e.g. the loss of SYNC or of the master's heartbeat it
+        reacted to) is listed in `pending_faults`, and `arm()` then refuses without an explicit reset. (A
+        drive whose heartbeat consumer saw the master's heartbeat stop holds that error after a clean stop
+        too, once 0x1016's time has passed: the drive side cannot tell a crash from a stop, so both need
+        the reset.) `reset_faults=True` is that reset at boot: NMT reset node (the drives' application and
+        error state restart) instead of reset communication.
+        The drives stay PRE-OPERATIONAL: `arm()` starts them (NMT start) as its last step, right before
+        the cycle loop, so that from their first SYNC on the SYNC stream and the master's heartbeat never
+        pause (a drive watches both only once it has seen them; a pause between a configuration cycle
+        and the loop would outlast its SYNC timeout in realtime).
         Raises on any failure (SdoAbortedError with the abort code and the object,
         HilgateTimeoutError, ConfigurationCheckError, TransportError): nothing is enabled then.
         """
@@ -329,27 +333,22 @@ class Executive:
         else:
             self.master.boot(waiter, boot_timeout_s)
         self.master.configure(waiter)
-        self.master.start()
         self.pending_faults = self._drive_health(waiter)
         for p in self.pending_faults:
             self.events.append({"cycle": self.k, "event": "drive-fault-at-configure", **p})
+        self._started = False
         self.phase = Phase.CONFIGURED
 
-    observe_cycles = 1  # cycles the health check runs before arm() (the first TPDO carries the state)
-
     def _drive_health(self, waiter: Waiter) -> list[dict[str, Any]]:
-        """Drives found faulted or with an active error (blocking, before any enabling)."""
+        """Drives found faulted or with an active error (blocking, over SDO, before NMT start)."""
         m = self.master
-        run_cycle = getattr(m, "run_cycle", None)
-        if run_cycle is None:  # a master without blocking cycles (test doubles): nothing to check
+        read_states = getattr(m, "read_drive_states", None)
+        if read_states is None:  # a master without SDO (test doubles): nothing to check
             return []
         from hilgate.fieldbus.cia402 import decode_state
 
         S = self._State402
-        m.set_torque_nm(self._zero)
-        m.request_state(S.QUICK_STOP_ACTIVE)  # hold: a faulted axis is not reset, nothing is enabled
-        for _ in range(self.observe_cycles):
-            run_cycle(waiter)
+        read_states(waiter)
         out: list[dict[str, Any]] = []
         for i, ax in enumerate(m.axes):
             statusword = int(m.statusword[i])
@@ -424,6 +423,11 @@ class Executive:
         self._disable_first = [i for i, st in enumerate(self.master.state) if st is S.QUICK_STOP_ACTIVE]
         if self._disable_first:
             self.master.request_state(S.SWITCH_ON_DISABLED, axes=self._disable_first)
+        if not self._started:
+            # last: NMT start, and the loop's first SYNC follows (configure() explains why nothing may
+            # come between them)
+            self.master.start()
+            self._started = True
 
     # -- the cycle ---------------------------------------------------------------------------------------
     def begin_cycle(self, now_s: float) -> None:

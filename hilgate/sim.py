@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -322,6 +323,8 @@ class SimRig:
             return go_on
 
         start_s = self.now_s
+        if self.ex_cfg.clock == "lockstep":  # cycles on the period grid k T (configuration ends anywhere)
+            start_s = math.ceil(start_s / T - 1e-9) * T
         self.clock_now[0] = start_s
         limit = ex.stats.capacity if max_cycles is None else max_cycles
         result = run_cycles(ex, clock=self.ex_cfg.clock, peer=peer, start_s=start_s, max_cycles=limit,

@@ -421,6 +421,38 @@ class Master:
             write_checked(sdo, waiter, index, subindex, value, dt)
         configure_pdos(sdo, waiter, rpdos=axis.rpdos, tpdos=axis.tpdos)
 
+    def read_drive_states(self, waiter: Waiter) -> None:
+        """Read every drive's statusword (0x6041), position (0x6064) and velocity (0x606C) over SDO.
+
+        For the checks before NMT start, while no SYNC flows yet (a drive watches SYNC and the master's
+        heartbeat only once it has seen them, so this may take as long as it takes). Updates `statusword`,
+        `state` (with StateChangeEvents), `position_rad` and `velocity_rad_s` as a TPDO would; the next
+        TPDOs overwrite them. Raises like configure() (the note names the axis); LifecycleError unless
+        configured and not yet started.
+        """
+        if self.lifecycle is not Lifecycle.CONFIGURED:
+            raise LifecycleError(f"read_drive_states() in lifecycle state {self.lifecycle.value}; "
+                                 "configure() first, before start()")
+        self._sdo_open = True
+        try:
+            for i, axis in enumerate(self.axes):
+                sdo = self.sdo[i]
+                try:
+                    word = int(sdo.read(0x6041, 0, waiter, DataType.UNSIGNED16))
+                    counts = int(sdo.read(0x6064, 0, waiter, DataType.INTEGER32))
+                    speed = int(sdo.read(0x606C, 0, waiter, DataType.INTEGER32))
+                except HilgateError as err:
+                    err.add_note(f"while reading the state of axis {axis.name!r} (node {axis.node_id}, "
+                                 f"bus {axis.bus})")
+                    raise
+                scale = _TWO_PI / axis.counts_per_turn
+                self.statusword[i] = word
+                self.position_rad[i] = counts * scale
+                self.velocity_rad_s[i] = speed * scale
+                self._on_statusword(i, word, waiter.now())
+        finally:
+            self._sdo_open = False
+
     def start(self) -> None:
         """NMT start remote node (all nodes) on every bus: PDOs from now on.
 

@@ -58,9 +58,12 @@ class FakeMaster:
 
     def start(self) -> None: ...
 
-    def run_cycle(self, waiter: Any) -> None:
-        self.collect(waiter.now())
-        waiter.wait(T)
+    def read_drive_states(self, waiter: Any) -> None:
+        """The SDO health check: states and statuswords as they are (not a collect: no TPDO ages)."""
+        for i in range(len(self.state)):
+            if i in self.faulted:
+                self.state[i] = State402.FAULT
+        self.statusword[:] = [0x0008 if s is State402.FAULT else 0x0027 for s in self.state]
 
     # hot path
     def send_sync(self, now_s: float) -> None: ...
@@ -145,8 +148,8 @@ def test_missing_tpdo_is_a_fault_at_exactly_the_configured_cycles_naming_the_nod
     cycles(ex, 100)
     f = ex.faults[0]
     assert f.source == "tpdo" and f.node == 2 and "node 2" in f.cause
-    # collect 1 is configure()'s health check, so executive cycle c is collect c + 2: age 3 at collect 23
-    assert f.cycle == 23 - 2
+    # configure()'s health check reads over SDO (no collect), so executive cycle c is collect c + 1
+    assert f.cycle == 23 - 1
     assert ex.counters["tpdo_missed"] == 3
 
 
@@ -165,7 +168,7 @@ def test_scattered_tpdo_losses_within_the_tolerance_pass_and_beyond_it_quick_sto
     cycles(ex, 1000)
     f = ex.faults[0]
     assert f.source == "tpdo-loss" and f.node == 3
-    assert f.cycle == 100 - 2  # collects 20, 40, 60, 80, 100: the fifth (executive cycle = collect - 2)
+    assert f.cycle == 100 - 1  # collects 20, 40, 60, 80, 100: the fifth (executive cycle = collect - 1)
     assert ex.phase is Phase.DONE
 
 
@@ -232,7 +235,7 @@ def test_the_joint_limit_guard_stops_before_the_limit_from_the_stopping_point() 
     cycles(ex, 300)
     f = ex.faults[0]
     assert f.source == "limits" and f.node == 2
-    x_at_trip = 0.9 + v * T * (f.cycle + 2 - 20)  # executive cycle c is collect c + 2
+    x_at_trip = 0.9 + v * T * (f.cycle + 1 - 20)  # executive cycle c is collect c + 1
     assert x_at_trip < 1.0 - 0.04  # still inside, by about the braking distance
     assert x_at_trip + v * (0.002 + v / 100.0) > 1.0 - v * T  # and not much earlier than needed
 
@@ -244,7 +247,7 @@ def test_the_look_ahead_form_of_the_limit_guard_extrapolates_without_braking() -
     ex.arm()
     cycles(ex, 300)
     f = ex.faults[0]
-    x_at_trip = 0.9 + 2.0 * T * (f.cycle + 2 - 20)
+    x_at_trip = 0.9 + 2.0 * T * (f.cycle + 1 - 20)
     # the first sample whose extrapolation (0.02 s x 2 rad/s = 0.04 rad) is beyond the limit
     assert f.source == "limits" and 1.0 - 0.04 < x_at_trip <= 1.0 - 0.04 + 2.0 * T + 1e-9
 
@@ -271,8 +274,8 @@ def test_a_failing_guard_quick_stops_and_its_cycle_sends_zero_torque() -> None:
     f = ex.faults[0]
     assert f.source == "limits" and f.cause == "workspace"
     k = f.cycle
-    # m.torques[0] is configure()'s hold; cycle k's torque is m.torques[k + 1]
-    assert (m.torques[k + 1] == 0.0).all() and (m.torques[k] != 0.0).any()
+    # configure() sets no torque (it reads over SDO); cycle k's torque is m.torques[k]
+    assert (m.torques[k] == 0.0).all() and (m.torques[k - 1] != 0.0).any()
 
 
 # -- lifecycle gating: explicit reset ------------------------------------------------------------------------
@@ -308,7 +311,7 @@ def test_configure_finds_a_faulted_drive_and_arm_refuses_until_reset_at_boot() -
     m.faulted = {2}
     ex, _, _ = make(m)
     assert [p["node"] for p in ex.pending_faults] == [3] and ex.pending_faults[0]["state"] == "FAULT"
-    assert m.requests[0] == (State402.QUICK_STOP_ACTIVE, None)  # held, not reset, while looking
+    assert m.requests == []  # looked at over SDO: nothing requested, nothing reset
     with pytest.raises(LifecycleError, match="node 3"):
         ex.arm()
     assert m.state[2] is State402.FAULT  # refusing did not reset it
