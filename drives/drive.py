@@ -4,6 +4,10 @@ Written from CiA-301 and CiA-402, never from `hilgate.fieldbus`. It reads no clo
 `now_s`), does not log, and never raises out of `on_frame`/`tick` for bad input: bad frames are counted.
 
 Choices where the specifications leave room (documented once here):
+- Motor holding brake (`DriveParameters.holding_brake`, the load's optional `set_holding_brake`): released
+  exactly while the power stage drives the motor - OPERATION ENABLED, and QUICK STOP ACTIVE / FAULT REACTION
+  ACTIVE while their braking ramp (or the quick stop hold) runs - engaged in every other state, at power-on
+  and reset node. Not to be confused with the braking ramps below (the servo decelerating the motor).
 - Braking for a torque drive. Every "slow down" of 0x605A/0x605B/0x605C/0x605D/0x605E is a velocity-damping
   braking torque  tau = -D * omega  (D = `DriveParameters.braking_damping_nms`), clipped to the torque limit
   (min of 0x6072 and the motor peak) for the ramp options (slow down ramp / quick stop ramp) and to the motor
@@ -192,6 +196,10 @@ class DriveParameters:
     initialisation_time_s: float = param(
         0.0, doc="time the drive stays in NOT READY TO SWITCH ON after power-on / reset node (transition 1)",
         unit="s", range=(0.0, 60.0))
+    holding_brake: bool = param(
+        True, doc="motor holding brake: engaged whenever the power stage is off (released in OPERATION "
+        "ENABLED and while a quick stop / fault reaction ramp or the quick stop hold drives the motor); "
+        "acts on loads that have set_holding_brake; False = a motor without a brake (never called)")
 
 
 @dataclass(slots=True)
@@ -212,7 +220,8 @@ class DriveCounters:
     ignored: int = 0  # a well-formed frame not processed in this NMT state (e.g. a PDO in pre-operational)
     rpdo_value_rejected: int = 0  # a mapped value out of its range (dropped)
     send_errors: int = 0
-    load_errors: int = 0  # the load returned a non-finite state (sensor fault)
+    load_errors: int = 0  # the load returned a non-finite state (sensor fault) or one of its calls raised
+    holding_brake_engagements: int = 0  # the holding brake engaged after being released
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -231,7 +240,9 @@ class EmulatedDrive:
 
     Inputs: `on_frame(can_id, data, now_s)` for every frame the bus delivers (inside the cycle), `tick(now_s)`
     once per poll (inside the cycle: heartbeat, timeouts, braking ramps). Outputs: frames through
-    `send(msg)`, torque on `load.apply_torque()`. Test hooks: `inject_fault(code)`, `set_silent(flag)`.
+    `send(msg)`, torque on `load.apply_torque()`, the holding brake on `load.set_holding_brake()` (if the load
+    has it) and in `holding_brake_engaged` (the brake output; always False without `params.holding_brake`).
+    Test hooks: `inject_fault(code)`, `set_silent(flag)`.
 
     Constructor arguments: `node_id` 1..127; `od` a template `ObjectDictionary` (copied for this node), a
     `canopen.ObjectDictionary` or an EDS path; `load` the motor's `AxisLoad`; `send` e.g. `bus.send`;
@@ -254,10 +265,10 @@ class EmulatedDrive:
         "node_id", "od", "load", "params", "counts_per_turn", "peak_torque_nm", "transition_history",
         "on_routes_changed", "_silent", "_powered", "mode_of_operation", "mode_display", "_state_bits",
         "_nm_to_permille", "_brake_kind", "_brake_limit_nm", "_brake_deadline_s", "_brake_hold",
-        "_init_deadline_s", "active_errors", "_sdo", "_sdo_tx_cob", "_handlers", "_rpdos", "_tpdos",
-        "_sync_tpdos", "_async_tpdos", "_fast_rpdo", "_sync_cob", "_heartbeat_period_s",
-        "_next_heartbeat_s", "_heartbeat_due_s", "_consumers", "_consumer_deadline_s", "_emcy_cob",
-        "_next_event_s", "_base_flags",
+        "_init_deadline_s", "holding_brake_engaged", "_load_set_holding_brake", "active_errors", "_sdo",
+        "_sdo_tx_cob", "_handlers", "_rpdos", "_tpdos", "_sync_tpdos", "_async_tpdos", "_fast_rpdo", "_sync_cob",
+        "_heartbeat_period_s", "_next_heartbeat_s", "_heartbeat_due_s", "_consumers", "_consumer_deadline_s",
+        "_emcy_cob", "_next_event_s", "_base_flags",
     )
 
     def __init__(
@@ -322,6 +333,11 @@ class EmulatedDrive:
         self._brake_deadline_s = math.inf
         self._brake_hold = False
         self._init_deadline_s = math.inf
+        # the motor holding brake (spring-applied: engaged while the drive is unpowered); the load's brake
+        # is looked up once (a load without set_holding_brake has none)
+        self.holding_brake_engaged = self.params.holding_brake
+        self._load_set_holding_brake: Callable[[bool], None] | None = (
+            getattr(load, "set_holding_brake", None) if self.params.holding_brake else None)
         self.active_errors: dict[int, int] = {}  # error code -> 0x1001 bits
         # communication
         self._sdo = SdoServer(self.od, timeout_s=self.params.sdo_timeout_s - _EPS_S)
@@ -371,6 +387,7 @@ class EmulatedDrive:
         """Switch the drive on: initialise, send the boot-up message, enter PRE-OPERATIONAL (transition 0)."""
         self._powered = True
         self.now_s = now_s
+        self._set_holding_brake(True, tell_load=True)  # the one call without a change: the load's brake state
         self._reset_node(now_s)
         self._refresh_next_event()
 
@@ -545,6 +562,7 @@ class EmulatedDrive:
         self._refresh_torque_scale()
         self.state = DriveState.NOT_READY_TO_SWITCH_ON
         self._state_bits = cia402.STATE_BITS[self.state]
+        self._refresh_holding_brake()
         self.transition_history.append((0, now_s))
         self._set_torque(0.0)
         self._update_statusword()
@@ -1132,6 +1150,9 @@ class EmulatedDrive:
             self.transition_history.append((number, now_s))
         if new_state is not _OPERATION_ENABLED or old is DriveState.QUICK_STOP_ACTIVE:
             self._stop_brake()
+        if new_state is not DriveState.QUICK_STOP_ACTIVE and new_state is not DriveState.FAULT_REACTION_ACTIVE:
+            # (entering those two, the caller decides at once: a ramp (`_start_brake`) or the next state)
+            self._refresh_holding_brake()
         if new_state is DriveState.SWITCH_ON_DISABLED and old is DriveState.FAULT:
             self._clear_errors()  # transition 15: fault reset
         self._update_statusword()
@@ -1142,6 +1163,7 @@ class EmulatedDrive:
         self._brake_limit_nm = limit_nm
         self._brake_deadline_s = now_s + self.params.brake_timeout_s - _EPS_S
         self._brake_hold = False
+        self._refresh_holding_brake()
         self._refresh_due()
         self._refresh_cst()
         self._apply_torque()
@@ -1177,6 +1199,35 @@ class EmulatedDrive:
             self._enter(DriveState.SWITCHED_ON, (5,), now_s)
         elif kind == _BRAKE_SHUTDOWN:
             self._enter(DriveState.READY_TO_SWITCH_ON, (8,), now_s)
+
+    # -- motor holding brake (not the braking ramps above) ---------------------------------------------------
+    def _refresh_holding_brake(self) -> None:
+        """Brake output from the state: released exactly while the power stage drives the motor (OPERATION
+        ENABLED; QUICK STOP ACTIVE and FAULT REACTION ACTIVE while a ramp or the quick stop hold runs).
+
+        Called on state changes and when a ramp starts - never per SYNC."""
+        state = self.state
+        released = state is _OPERATION_ENABLED or (
+            self._brake_kind != _BRAKE_NONE
+            and (state is DriveState.QUICK_STOP_ACTIVE or state is DriveState.FAULT_REACTION_ACTIVE))
+        self._set_holding_brake(not released)
+
+    def _set_holding_brake(self, engaged: bool, *, tell_load: bool = False) -> None:
+        """Set the brake output; the load hears of a change (or of the state, `tell_load`: at power-on). A
+        failing load call is counted in load_errors, never raised. Nothing happens without a brake."""
+        if not self.params.holding_brake:
+            return
+        if engaged == self.holding_brake_engaged and not tell_load:
+            return
+        if engaged and not self.holding_brake_engaged:
+            self.counters.holding_brake_engagements += 1
+        self.holding_brake_engaged = engaged
+        set_brake = self._load_set_holding_brake
+        if set_brake is not None:
+            try:
+                set_brake(engaged)
+            except Exception:
+                self.counters.load_errors += 1
 
     # -- torque -----------------------------------------------------------------------------------------
     def _refresh_torque_scale(self) -> None:

@@ -11,7 +11,13 @@ from typing import Protocol
 
 
 class AxisLoad(Protocol):
-    """What a drive's motor is attached to (the MuJoCo plant provides one per motor)."""
+    """What a drive's motor is attached to (the MuJoCo plant provides one per motor).
+
+    Optional: `set_holding_brake(engaged: bool) -> None`, the motor's spring-applied holding brake (engaged:
+    the brake holds the motor; released: it turns freely). A load without that method has no brake; the drive
+    looks for it once, with getattr, when it is constructed, and calls it only when its brake output changes
+    (and once at power-on). Not a protocol member, so that a load without a brake still is an AxisLoad.
+    """
 
     def read(self) -> tuple[float, float]:
         """True motor angle (rad, zero at the joint's zero) and velocity (rad/s)."""
@@ -23,10 +29,13 @@ class AxisLoad(Protocol):
 
 
 class InertiaLoad:
-    """A rigid inertia with viscous damping: J dω/dt = τ − b ω.
+    """A rigid inertia with viscous damping: J dω/dt = τ − b ω, and an ideal holding brake.
 
-    Inputs: `apply_torque(torque_nm)` (held, zero-order), `step(dt_s)`. Outputs: `read()`.
-    Integration is exact for the linear ODE over a step with constant torque.
+    Inputs: `apply_torque(torque_nm)` (held, zero-order), `set_holding_brake(engaged)`, `step(dt_s)`.
+    Outputs: `read()`, `holding_brake_engaged`. Integration is exact for the linear ODE over a step with
+    constant torque. The brake is ideal (infinite holding torque): while it is engaged the inertia stands
+    still where it is (velocity 0 from the moment it engages, angle fixed) and the applied torque is
+    ignored; it starts released (a drive engages it when it powers on).
     """
 
     def __init__(self, inertia_kgm2: float, damping_nms: float = 0.0, *, angle_rad: float = 0.0,
@@ -40,6 +49,7 @@ class InertiaLoad:
         self.angle_rad = angle_rad
         self.velocity_rad_s = velocity_rad_s
         self.torque_nm = 0.0
+        self.holding_brake_engaged = False
 
     def read(self) -> tuple[float, float]:
         return self.angle_rad, self.velocity_rad_s
@@ -47,8 +57,17 @@ class InertiaLoad:
     def apply_torque(self, torque_nm: float) -> None:
         self.torque_nm = torque_nm
 
+    def set_holding_brake(self, engaged: bool) -> None:
+        """Engage (the inertia stops and stays) or release the holding brake."""
+        self.holding_brake_engaged = bool(engaged)
+        if self.holding_brake_engaged:
+            self.velocity_rad_s = 0.0
+
     def step(self, dt_s: float) -> None:
-        """Advance by dt_s with the torque last applied."""
+        """Advance by dt_s with the torque last applied (nothing moves while the brake is engaged)."""
+        if self.holding_brake_engaged:
+            self.velocity_rad_s = 0.0
+            return
         j, b, tau, w0 = self.inertia_kgm2, self.damping_nms, self.torque_nm, self.velocity_rad_s
         if b == 0.0:
             w1 = w0 + tau / j * dt_s

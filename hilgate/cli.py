@@ -181,13 +181,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     return int(run_gateway(args.config, clock=args.clock, duration_s=args.duration,
                            out_dir=Path(args.out) if args.out else None, reset_faults=args.reset_faults,
-                           lockstep_timeout_s=args.lockstep_timeout))
+                           lockstep_timeout_s=args.lockstep_timeout, overrides=_bus_overrides(args)))
 
 
 def _cmd_drives(args: argparse.Namespace) -> int:
     from hilgate.emulation import run_drives
 
-    return int(run_drives(args.config))
+    return int(run_drives(args.config, clock=args.clock, overrides=_bus_overrides(args)))
+
+
+def _bus_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    return {"bus": {"interface": args.interface}} if args.interface else {}
+
+
+_INTERFACE_HELP = ("open every bus of the rig file with this python-can interface instead (channels kept), "
+                   "e.g. 'unix': two processes of one host without SocketCAN")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -252,10 +260,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="explicitly reset drives that are in FAULT (or hold an error) before enabling")
     r.add_argument("--lockstep-timeout", type=float, default=0.2,
                    help="lockstep across processes: longest wait for a cycle's TPDOs (wall seconds)")
+    r.add_argument("--interface", help=_INTERFACE_HELP)
     r.set_defaults(func=_cmd_run)
 
     e = sub.add_parser("drives", help="the emulated drives and the plant alone against the configured buses")
     e.add_argument("--config", required=True)
+    e.add_argument("--clock", choices=("lockstep", "realtime"), help="drive-side time (default: the rig file's)")
+    e.add_argument("--interface", help=_INTERFACE_HELP)
     e.set_defaults(func=_cmd_drives)
 
     for name, func, helptext in (("monitor", _cmd_monitor, "live view of a running gateway (Zenoh)"),

@@ -31,7 +31,7 @@ PDO_OBJECTS: dict[str, tuple[int, int, int]] = {
 RPDO_REQUIRED = ("controlword", "target_torque")
 TPDO_REQUIRED = ("statusword", "position_actual", "velocity_actual")
 
-VIRTUAL_INTERFACES = ("loopback", "virtual")
+VIRTUAL_INTERFACES = ("loopback", "virtual", "unix")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -91,7 +91,8 @@ class ExecutiveSection:
 @dataclass(frozen=True, kw_only=True)
 class BusSection:
     name: str = param(doc="bus name, referred to by axes")
-    interface: str = param("socketcan", doc="python-can interface; 'loopback' is hilgate's in-process bus")
+    interface: str = param("socketcan", doc="python-can interface; 'loopback' is hilgate's in-process bus, "
+                           "'unix' its bus between processes of one host (no SocketCAN needed)")
     channel: str = param(doc="interface channel, e.g. can0 or vcan0")
     bitrate: int = param(1_000_000, doc="nominal (arbitration) bit rate", unit="bit/s", range=(10_000, 1_000_000))
     fd: bool = param(False, doc="CAN FD frames")
@@ -260,7 +261,8 @@ _SECTIONS = {"rig", "executive", "bus", "pdo", "drive_defaults", "axis", "encode
 
 def load_rig(path: str | Path, *, overrides: dict[str, Any] | None = None) -> Rig:
     """Load and check a rig file. `overrides` replaces top-level section keys, e.g.
-    {"executive": {"clock": "realtime"}} (merged into the file's tables before checking).
+    {"executive": {"clock": "realtime"}} (merged into the file's tables before checking); for the arrays
+    of tables [[bus]] and [[axis]] into each of them, e.g. {"bus": {"interface": "unix"}}.
 
     Raises ConfigError naming the file, the key, the value and the allowed range or the conflict.
     """
@@ -268,6 +270,11 @@ def load_rig(path: str | Path, *, overrides: dict[str, Any] | None = None) -> Ri
     src = str(path)
     data = load_toml(p)
     for section, values in (overrides or {}).items():
+        if section in ("bus", "axis") and isinstance(data.get(section), list):
+            for table in data[section]:  # an override of an array of tables applies to each of them
+                if isinstance(table, dict):
+                    table.update(values)
+            continue
         table = data.setdefault(section, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{src}: [{section}] must be a table")

@@ -796,10 +796,17 @@ def gateway_restart(work: Path, *, abort_connection_option: int = 3, idle_cycles
         checks={"the drives found faulted at configuration": len(pending) == len(sim.drives),
                 "arm() refused, naming the nodes": bool(refused) and "node 1 " in refused and "reset" in refused,
                 "after the explicit reset every axis enabled and the motion started": detail.get("running", False),
-                "no jump: first reference = measured pose": detail.get("jump_deg", math.inf) < 0.01},
+                "no jump: first reference = measured pose (to one encoder count)":
+                    detail.get("jump_deg", math.inf) <= JUMP_BOUND_DEG},
         detail={"drive_states_before_restart": states_before, "refusal": refused[:300],
                 "pending_faults": pending[:3], **detail},
         scenario=f"gateway_restart_{abort_connection_option}")
+
+
+#: the first reference sample against the measured joints at enable: the ramp was planned from the pose read
+#: before enabling; the held robot (holding brakes) creeps by less than a count meanwhile, but a reading on
+#: a count boundary can flip by one count of the 16384-count encoders
+JUMP_BOUND_DEG = 360.0 / 16384 + 1e-9
 
 
 def _jump(sim: SimRig, probe: Probe) -> dict[str, Any]:
@@ -1801,7 +1808,8 @@ def reenable(work: Path, *, node: int = 5, code: int = 0x8611) -> Row:
         measured_cycles=enabled_without_reset, bound_cycles=0,
         checks={"arm() refused without a reset, naming the fault": bool(refused) and f"node {node}" in refused,
                 "after arm(reset_faults=True): every axis enabled, motion started": detail.get("running", False),
-                "no jump: first reference = measured pose": detail.get("jump_deg", math.inf) < 0.01,
+                "no jump: first reference = measured pose (to one encoder count)":
+                    detail.get("jump_deg", math.inf) <= JUMP_BOUND_DEG,
                 "the reset is recorded": any(e.get("event") == "reset" for e in sim.ex.events)},
         detail={"refusal": refused[:300], **detail, "faults": summary["faults"][:2],
                 "measured_is": "cycles a drive was enabled before the explicit reset"},

@@ -142,6 +142,18 @@ class BufferedBus(can.BusABC):
         n = 0
         inner = self.inner
         q = self._queue
+        receive_all = getattr(inner, "receive_all", None)
+        if receive_all is not None:  # a batch read (LoopbackBus, UnixBus): no per-frame recv() call
+            try:
+                msgs = receive_all()
+            except (can.CanError, OSError) as err:
+                self.receive_errors += 1
+                self.last_error = str(err)
+                return 0
+            for msg in msgs:
+                self._count(msg)
+            q.extend(msgs)
+            return len(msgs)
         while True:
             try:
                 msg = inner.recv(0.0)

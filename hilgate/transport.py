@@ -303,13 +303,18 @@ def make_message(
 
 
 def open_bus(interface: str, channel: str, *, fd: bool, bitrate: int, data_bitrate: int) -> can.BusABC:
-    """Open a python-can bus. `interface` is a python-can interface name or 'loopback' (in-process).
+    """Open a python-can bus. `interface` is a python-can interface name, 'loopback' (in-process) or 'unix'
+    (between processes of one host, hilgate.unixcan).
 
     Raises TransportError naming the interface and channel when it cannot be opened.
     """
     try:
         if interface == "loopback":
             return LoopbackBus(channel, fd=fd)
+        if interface == "unix":
+            from hilgate.unixcan import UnixBus
+
+            return UnixBus(channel, fd=fd)
         if interface == "socketcan":
             return can.Bus(interface="socketcan", channel=channel, fd=fd)
         kwargs: dict[str, Any] = {"fd": fd}

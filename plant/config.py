@@ -186,7 +186,8 @@ class PlantPerturbation:
 
 @dataclass(frozen=True)
 class PlantOptions:
-    """Numerics of the MuJoCo plant: integrator, constraint stiffness, fault bounds, joint stops."""
+    """Numerics of the MuJoCo plant: integrator, constraint stiffness, fault bounds; and the hardware the
+    description leaves out: joint stops, the motors' holding brakes."""
 
     integrator: str = param(
         "implicitfast",
@@ -281,6 +282,20 @@ class PlantOptions:
         unit="m",
         range=(0.0, 0.05),
         doc="how far outside the description's slider limits the PA2/PA3 stops are",
+    )
+    holding_brake_torque_nm: float = param(
+        0.8,
+        unit="N m",
+        range=(0.0, 10.0),
+        doc=(
+            "holding torque of each motor's spring-applied brake (the drive engages it whenever its power "
+            "stage is off), added to the motor joint's dry friction while engaged: 2.8 x the largest static "
+            "holding torque of the robot under gravity, 0.28 N m (a crank motor, PA1, along the test "
+            "trajectory; 0.26 N m at its start pose; PA2/PA3 0.28 N m), so a disabled robot stays put (it "
+            "creeps by about 1.5e-5 rad/s: MuJoCo's dry friction is a soft constraint). A payload adds "
+            "0.8 to 1 N m per kg to the largest holding torque: with payload_mass_kg above 0.4 kg raise this "
+            "too; 0 = motors without brakes"
+        ),
     )
     torque_tolerance_rel: float = param(
         1e-6,

@@ -15,6 +15,9 @@ Model (all in the machine frame of hilgate.robots.delta, z up, metres):
   (tool point) and the measuring hexapod's plate joints B_i, so it shows small parasitic rotations under
   the process load and the inertial loads of the moves.
 * The process load: a constant force at the tool point (world frame), a stand-in for a cutting force.
+* A holding brake per motor (the carriages hang on 20 mm lead ball screws, which do not self-lock): engaged,
+  it is dry friction (MuJoCo frictionloss, stiff like stiction) of (2 pi / lead) x holding_brake_torque_nm
+  on the carriage's slide joint; the drives engage and release it through the adapters.
 * The measuring hexapod is passive and unloaded (seed 002, section IV.A: "no stresses are supposed to act"),
   so it is not simulated as bodies: its six leg lengths are the distances |A_i B_i| from the fixed base
   joints to the plate-joint sites, computed after each period (`leg_length(i)` for the encoders).
@@ -88,6 +91,12 @@ class DeltaPlantConfig:
                                               "fault", unit="m", range=(1e-9, 0.1))
     torque_tolerance_rel: float = param(1e-6, doc="a torque above peak x (1 + this) is a plant input fault",
                                         unit="1", range=(0.0, 1.0))
+    holding_brake_torque_nm: float = param(
+        1.2, doc="holding torque of each motor's spring-applied brake (engaged by the drive whenever its power "
+        "stage is off; 377 N at a carriage with the 20 mm lead): 2.5 x the largest static holding torque, "
+        "0.48 N m (152 N, a carriage at the corners of the test cube under gravity and the default tool "
+        "force; held, a carriage creeps by under 1 um/s: MuJoCo's dry friction is soft); 0 = motors without "
+        "brakes", unit="N m", range=(0.0, 100.0))
 
 
 def delta_plant_config_from_table(table: dict[str, Any], *, source: str) -> DeltaPlantConfig:
@@ -120,7 +129,8 @@ def _quat_from_down(u: np.ndarray) -> np.ndarray:
 class DeltaAxis:
     """The AxisLoad of one drive: motor i's angle 2 pi q_i / lead and velocity; torque -> slide force.
 
-    Cycle methods: `read()`, `apply_torque()` (a bad value becomes a plant fault at the next advance).
+    Cycle methods: `read()`, `apply_torque()` (a bad value becomes a plant fault at the next advance),
+    `set_holding_brake(engaged)` (from the next advance on).
     """
 
     __slots__ = ("_plant", "_i", "_qadr", "_vadr", "_scale", "_home")
@@ -141,6 +151,9 @@ class DeltaAxis:
     def apply_torque(self, torque_nm: float) -> None:
         self._plant._store_torque(self._i, torque_nm)
 
+    def set_holding_brake(self, engaged: bool) -> None:
+        self._plant._set_brake(self._i, engaged)
+
 
 class DeltaPlant:
     """MuJoCo model of the linear Delta with a compliant traveling plate and the hexapod's leg distances.
@@ -148,7 +161,7 @@ class DeltaPlant:
     Inputs: motor torques (N m, actuators 0..2) through `apply()` or `axis_load(i)`; the process force is
     part of the config. Outputs: `motor_angles()`, `leg_length(i)`, `leg_lengths()` (m, what the encoders
     read). Evaluation only: `true_tool_position()`, `true_plate_rotation()`, `parasitic_rotation_rad()`,
-    `arm_plate_position()`, `carriage_heights()`.
+    `arm_plate_position()`, `carriage_heights()`, `holding_brakes_engaged()`.
     Cycle methods (never raise): `apply`, `advance`, the adapters, `leg_length`. Outside the cycle: the
     constructor (ConfigError) and `reset(position)` (KinematicsError outside reach, PlantFault if the model
     does not assemble).
@@ -209,6 +222,8 @@ class DeltaPlant:
         self._force = np.asarray(config.tool_force_n, dtype=float)
         self._axes = tuple(DeltaAxis(self, i, self._carriage[i][0], self._carriage[i][1], self.motor_scale,
                                      float(q_home[i])) for i in range(3))
+        self._brake_force_n = config.holding_brake_torque_nm * self.motor_scale  # at the carriage
+        self._brakes = [False] * 3
         self.reset(self._home_position)
 
     # ------------------------------------------------------------------------------------------- MJCF
@@ -235,7 +250,8 @@ class DeltaPlant:
                 f'    <body name="carriage{i}" pos="{_v(C - [0, 0, self.q_home[i]])}">\n'
                 f'      <joint name="carriage{i}" type="slide" axis="0 0 1" pos="0 0 0" '
                 f'range="{_f(lo)} {_f(hi)}" limited="false" armature="{_f(armature)}" '
-                f'damping="{_f(c.screw_damping_ns_m)}" ref="{_f(0.0)}"/>\n'
+                f'damping="{_f(c.screw_damping_ns_m)}" ref="{_f(0.0)}" frictionloss="0" '
+                f'solreffriction="{_f(2 * dt)} 1" solimpfriction="0.9999 0.9999 0.001"/>\n'
                 f'      <inertial pos="0 0 {_f(self.q_home[i])}" mass="{_f(c.carriage_mass_kg)}" '
                 f'diaginertia="0.01 0.01 0.01"/>\n'
                 f'      <body name="rod{i}" pos="0 0 {_f(self.q_home[i])}" quat="{_v(quat)}">\n'
@@ -291,8 +307,10 @@ class DeltaPlant:
         """Assemble exactly with the arm plate centre E_D at `position` (Delta IK), springs relaxed, at rest.
 
         Raises KinematicsError outside reach, PlantFault if a rod end does not close (MJCF and kinematics
-        disagree). Clears a latched fault.
+        disagree). Clears a latched fault. Releases the holding brakes (the drives engage them when they power on).
         """
+        for i in range(3):
+            self._set_brake(i, False)
         p = np.asarray(position, dtype=float)
         q = self.delta.inverse(p)
         m, d = self.model, self.data
@@ -334,6 +352,12 @@ class DeltaPlant:
         if not 0 <= i < 3:
             raise IndexError(f"actuator index (={i}) must be in [0...2]")
         return self._axes[i]
+
+    def _set_brake(self, i: int, engaged: bool) -> None:
+        """Holding brake of motor i: the carriage joint's dry friction (the solver reads it every step)."""
+        engaged = bool(engaged)
+        self._brakes[i] = engaged
+        self.model.dof_frictionloss[self._carriage[i][1]] = self._brake_force_n if engaged else 0.0
 
     def apply(self, torques_nm: np.ndarray) -> None:
         """Cycle. Store the three motor torques (N m) for the next advance(); a bad input is a plant fault."""
@@ -456,6 +480,10 @@ class DeltaPlant:
         return np.array([a.read()[0] for a in self._axes])
 
     # ------------------------------------------------------------------------------ evaluation only
+    def holding_brakes_engaged(self) -> np.ndarray:
+        """Evaluation only: which motors' holding brakes are engaged (3,) bool."""
+        return np.array(self._brakes, dtype=bool)
+
     def carriage_heights(self) -> np.ndarray:
         q = self._good_qpos if self._fault is not None else self._qpos
         return np.array([self.q_home[i] + q[self._carriage[i][0]] for i in range(3)])

@@ -72,7 +72,8 @@ class PlantAxis:
 
     Cycle methods: `read()` -> (true motor angle rad, velocity rad/s) at the current state (after a plant
     fault: the last good state, so that a drive never sees NaN); `apply_torque(torque_nm)` stores the
-    torque for the next `advance()` (a bad value becomes a plant fault at the next advance, never raises).
+    torque for the next `advance()` (a bad value becomes a plant fault at the next advance, never raises);
+    `set_holding_brake(engaged)` engages / releases the motor's holding brake from the next `advance()` on.
     """
 
     __slots__ = ("_plant", "_qadr", "_vadr", "motor")
@@ -92,6 +93,9 @@ class PlantAxis:
     def apply_torque(self, torque_nm: float) -> None:
         self._plant._store_torque(self.motor, torque_nm)
 
+    def set_holding_brake(self, engaged: bool) -> None:
+        self._plant._set_brake(self.motor, engaged)
+
 
 class HybridPlant:
     """MuJoCo model of the hybrid robot with one platform type, generated from the description.
@@ -99,9 +103,14 @@ class HybridPlant:
     Inputs: motor torques (N m, motor order n = 3 (leg - 1) + (joint - 1)) through `apply()` or the
     per-drive adapters `axis_load(n)`. Outputs: `motor_angles()`, `motor_velocities()` (rad, rad/s, same
     order; the crank joint's angle is theta3 exactly). Evaluation only: `true_pose()`, `holding_torques()`,
-    `constraint_violations_m()`, `model` / `data`.
+    `constraint_violations_m()`, `holding_brakes_engaged()`, `model` / `data`.
     Cycle methods (never raise): `apply`, `advance`, `motor_angles`, `motor_velocities`, the adapters.
-    Outside the cycle: the constructor (raises ConfigError), `reset` (KinematicsError, PlantFault).
+    Outside the cycle: the constructor (raises ConfigError), `reset` (KinematicsError, PlantFault),
+    `set_holding_brake(n, engaged)` (IndexError).
+
+    Holding brakes (one per motor, set by the drives through the adapters): an engaged brake adds
+    options.holding_brake_torque_nm to the motor joint's dry friction (MuJoCo frictionloss, read by every
+    step: the brake acts from the next advance()); released, the joint has its configured friction again.
     """
 
     def __init__(
@@ -201,6 +210,11 @@ class HybridPlant:
         self._axes = tuple(
             PlantAxis(self, n, self._motor_qadr_list[n], self._motor_vadr_list[n]) for n in range(9)
         )
+        # holding brakes: the motor joints' dry friction released / engaged
+        frictionloss = m.dof_frictionloss
+        self._released_frictionloss = [float(frictionloss[a]) for a in self._motor_vadr_list]
+        self._brake_torque_nm = float(self.options.holding_brake_torque_nm)
+        self._brakes = [False] * 9
         home = desc.home_pose(platform)
         self.reset(home)
 
@@ -221,12 +235,15 @@ class HybridPlant:
         """Assemble the robot exactly at `pose` (inverse kinematics), at rest, zero torque, time 0.
 
         Every joint is set consistently (motor angles, parallelogram angles, platform pose, redundant joints);
-        the spherical joints need no coordinates (connect constraints). Clears a latched fault.
+        the spherical joints need no coordinates (connect constraints). Clears a latched fault. Releases every
+        holding brake (the drives engage them: each does when it powers on).
         Raises KinematicsError for a pose the robot cannot take, PlantFault if the assembled model does not
         close its constraints (the MJCF and the kinematics disagree).
         """
         theta9 = self.kinematics.inverse(pose)
         m, d = self.model, self.data
+        for n in range(9):
+            self._set_brake(n, False)
         mujoco.mj_resetData(m, d)
         d.qpos[:] = self._assembly_qpos(pose, theta9)
         mujoco.mj_forward(m, d)
@@ -252,6 +269,18 @@ class HybridPlant:
         if not 0 <= n < 9:
             raise IndexError(f"motor index (={n}) must be in [0...8]")
         return self._axes[n]
+
+    def set_holding_brake(self, n: int, engaged: bool) -> None:
+        """Engage or release the holding brake of motor n (motor order). Raises IndexError outside 0..8."""
+        if not 0 <= n < 9:
+            raise IndexError(f"motor index (={n}) must be in [0...8]")
+        self._set_brake(n, engaged)
+
+    def _set_brake(self, n: int, engaged: bool) -> None:
+        engaged = bool(engaged)
+        self._brakes[n] = engaged
+        friction = self._released_frictionloss[n] + (self._brake_torque_nm if engaged else 0.0)
+        self.model.dof_frictionloss[self._motor_vadr_list[n]] = friction
 
     def apply(self, torques_nm: np.ndarray) -> None:
         """Cycle. Store the nine motor torques (N m) for the next advance(); a bad input is a plant fault."""
@@ -400,6 +429,10 @@ class HybridPlant:
         mat = np.zeros(9)
         mujoco.mju_quat2Mat(mat, np.array(q[a + 3 : a + 7]))
         return Pose(np.array(q[a : a + 3]), mat.reshape(3, 3), np.array(q[self._red_qadr]))
+
+    def holding_brakes_engaged(self) -> np.ndarray:
+        """Evaluation only: which motors' holding brakes are engaged (9,) bool, motor order."""
+        return np.array(self._brakes, dtype=bool)
 
     def constraint_violations_m(self) -> dict[str, float]:
         """Evaluation only: opening (m) of each loop-closing constraint at the start of the last step."""

@@ -461,6 +461,10 @@ class Master:
             raise LifecycleError(f"start() in lifecycle state {self.lifecycle.value}; configure() first")
         self._send_nmt(NmtCommand.START_REMOTE_NODE)
         self.lifecycle = Lifecycle.ACTIVE
+        # TPDO ages count from here (a TPDO missing in the first cycle is 1 cycle old, not "never seen")
+        self._slot_age_real.fill(0)
+        self.tpdo_age_cycles.fill(0)
+        self._ages_zero = True
         self._hb_arm_pending = True
         self._master_hb_next_s = -math.inf
         self._nmt_reported = [NmtState.OPERATIONAL] * self.n_axes  # what the NMT start asked for

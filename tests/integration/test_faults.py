@@ -67,7 +67,7 @@ def test_restarted_gateway_refuses_to_enable_without_an_explicit_reset(work: Pat
     if option == 1:
         assert all(s == "FAULT" for s in states)
     assert row.detail["pending_after_reset"] == []
-    assert row.detail["jump_deg"] < 1e-6  # the ramp starts at the measured pose
+    assert row.detail["jump_deg"] <= faults.JUMP_BOUND_DEG  # the ramp starts at the measured pose (one count)
 
 
 # -- a drive reports a fault ---------------------------------------------------------------------------------
@@ -213,7 +213,7 @@ def test_re_enabling_needs_an_explicit_reset_and_restarts_from_the_measured_pose
     row = faults.reenable(work)
     _ok(row)
     assert "explicit reset" in row.detail["refusal"] and "node 5" in row.detail["refusal"]
-    assert row.detail["jump_deg"] < 1e-6
+    assert row.detail["jump_deg"] <= faults.JUMP_BOUND_DEG
 
 
 def test_every_fault_and_reaction_is_recorded_in_the_run_record_and_as_a_zenoh_event(work: Path) -> None:

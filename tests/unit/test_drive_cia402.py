@@ -345,15 +345,19 @@ def test_quick_stop_braking_torque_limit_ramp_options_vs_current_limit_options(a
     assert axis.drive.torque_nm == pytest.approx(expected_nm)
 
 
-def test_fault_reaction_option_0_lets_the_motor_run_free(axis):
-    axis.write(0x605E, 0, 0, 2)
-    axis.enable(torque=100)
-    axis.load.velocity_rad_s = 10.0
-    axis.drive.inject_fault(0x2310)
-    axis.cycle()
-    assert axis.state is S.FAULT
-    assert axis.drive.torque_nm == 0.0
-    assert axis.load.velocity_rad_s == pytest.approx(10.0)
+def test_fault_reaction_option_0_lets_the_motor_run_free():
+    # a motor without a holding brake (with one, FAULT engages it: tests/unit/test_drive_holding_brake.py)
+    with DriveRig(inertia_kgm2=0.001, params=DriveParameters(holding_brake=False)) as rig:
+        axis = Axis(rig)
+        axis.start()
+        axis.write(0x605E, 0, 0, 2)
+        axis.enable(torque=100)
+        axis.load.velocity_rad_s = 10.0
+        axis.drive.inject_fault(0x2310)
+        axis.cycle()
+        assert axis.state is S.FAULT
+        assert axis.drive.torque_nm == 0.0
+        assert axis.load.velocity_rad_s == pytest.approx(10.0)
 
 
 def test_controlword_by_sdo_acts_at_once(axis):
