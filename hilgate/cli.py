@@ -90,7 +90,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     config = Path(args.config) if args.config else default_config(args.platform or "pa1")
     opts = SimOptions(config=config, platform=args.platform, controller=args.controller, clock=args.clock,
                       duration_s=args.duration, out_dir=Path(args.out), seed=args.seed,
-                      progress=not args.quiet, plots=not args.no_plots)
+                      progress=not args.quiet, plots=not args.no_plots, extra_overrides=_set_overrides(args))
     if _rig_kind(config) == "delta-gough":
         from hilgate.delta_rig import run_delta_sim
 
@@ -191,7 +191,32 @@ def _cmd_drives(args: argparse.Namespace) -> int:
 
 
 def _bus_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
-    return {"bus": {"interface": args.interface}} if args.interface else {}
+    ov = _set_overrides(args)
+    if args.interface:
+        ov.setdefault("bus", {})["interface"] = args.interface
+    return ov
+
+
+def _set_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """The `--set section.key=value` options as rig-file overrides (value: a TOML value, else a string)."""
+    import tomllib
+
+    ov: dict[str, dict[str, Any]] = {}
+    for item in getattr(args, "set", None) or []:
+        key, sep, text = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name or "." in name:
+            raise SystemExit(f"hilgate: --set {item!r}: expected section.key=value, e.g. executive.rate_hz=500")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        ov.setdefault(section, {})[name] = value
+    return ov
+
+
+_SET_HELP = ("override a rig-file key, e.g. --set executive.rate_hz=500 (repeatable; [[bus]] and [[axis]] keys "
+             "apply to every bus / axis)")
 
 
 _INTERFACE_HELP = ("open every bus of the rig file with this python-can interface instead (channels kept), "
@@ -215,6 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="plant perturbation seed (default: the rig file's)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    s.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help=_SET_HELP)
     s.set_defaults(func=_cmd_sim)
 
     c = sub.add_parser("compare", help="the four controllers on PA1 and PA3, beside the paper's tables")
@@ -261,12 +287,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--lockstep-timeout", type=float, default=0.2,
                    help="lockstep across processes: longest wait for a cycle's TPDOs (wall seconds)")
     r.add_argument("--interface", help=_INTERFACE_HELP)
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help=_SET_HELP)
     r.set_defaults(func=_cmd_run)
 
     e = sub.add_parser("drives", help="the emulated drives and the plant alone against the configured buses")
     e.add_argument("--config", required=True)
     e.add_argument("--clock", choices=("lockstep", "realtime"), help="drive-side time (default: the rig file's)")
     e.add_argument("--interface", help=_INTERFACE_HELP)
+    e.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help=_SET_HELP)
     e.set_defaults(func=_cmd_drives)
 
     for name, func, helptext in (("monitor", _cmd_monitor, "live view of a running gateway (Zenoh)"),

@@ -24,6 +24,7 @@ With NOTIFY_SOCKET: READY=1 once the drives have booted, STATUS= on mode changes
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import time
@@ -241,6 +242,7 @@ class DrivesService:
         self.idle_poll_s = idle_poll_s if idle_poll_s is not None else (0.001 if realtime else 0.005)
         self.stop_reason: str | None = None
         self.iterations = 0
+        self.gc_collections = 0
         self._watchdog_every_s = (self.notifier.watchdog_s / 4.0) if self.notifier.watchdog_s else 1.0
         self._last_ping = -math.inf
 
@@ -269,10 +271,45 @@ class DrivesService:
         cycles_seen = emulator.counters.cycles
         notifier.ready(f"{len(self.drives)} emulated drives on {len(buses)} buses "
                        f"({', '.join(self.rig.bus(n).channel for n in self.buses)}), clock {self.clock_kind}")
+        # No garbage collection while SYNCs flow (a full collection can outlast the SYNC timeout of the
+        # drives' gateway, in realtime): what was built so far is frozen out of the collector, and it
+        # collects only when the rig has been idle (no SYNC cycle) for `gc_idle_s`.
+        gc_managed = self.rig.executive.gc_off_in_cycle and gc.isenabled()
+        if gc_managed:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        last_collect = wall()
+        try:
+            self._loop(t_end, frames_seen, syncs_seen, cycles_seen, mode, last_collect, gc_managed)
+        finally:
+            if gc_managed:
+                gc.unfreeze()
+                gc.enable()
+        notifier.stopping(f"drives stopping ({self.stop_reason or 'time limit'})")
+        log.info("drives: %s; %d SYNC cycles, %d free-run, plant steps %d, emulator %s, %d idle collections",
+                 self.stop_reason or "time limit", clock.sync_cycles, clock.free_cycles, self.stepper.steps,
+                 emulator.counters.as_dict(), self.gc_collections)
+        return EXIT_OK
+
+    gc_idle_s = 0.5  # wall seconds without a SYNC cycle before the loop may collect garbage
+
+    def _loop(self, t_end: float, frames_seen: int, syncs_seen: int, cycles_seen: int, mode: str,
+              last_collect: float, gc_managed: bool) -> None:
+        clock = self.clock
+        emulator = self.emulator
+        buses = list(self.buses.values())
+        wall = self._wall
+        notifier = self.notifier
         while self.stop_reason is None:
             mono = wall()
             if mono >= t_end:
                 break
+            if (gc_managed and mono - clock.last_cycle_mono_s > self.gc_idle_s
+                    and mono - last_collect > max(self.gc_idle_s, 5.0)):
+                gc.collect()
+                self.gc_collections += 1
+                last_collect = wall()
             wait_readable(buses, clock.poll_timeout_s(mono, idle_s=self.idle_poll_s))
             mono = wall()
             frames = sum(b.frames_read for b in buses)
@@ -300,11 +337,6 @@ class DrivesService:
             if mono - self._last_ping >= self._watchdog_every_s:
                 self._last_ping = mono
                 notifier.watchdog()
-        notifier.stopping(f"drives stopping ({self.stop_reason or 'time limit'})")
-        log.info("drives: %s; %d SYNC cycles, %d free-run, plant steps %d, emulator %s",
-                 self.stop_reason or "time limit", clock.sync_cycles, clock.free_cycles, self.stepper.steps,
-                 emulator.counters.as_dict())
-        return EXIT_OK
 
     def _realtime_free_run(self, mono: float, cycled: bool) -> None:
         em = self.emulator
@@ -350,6 +382,12 @@ def run_drives(config_path: str | Path, *, clock: str | None = None, silence_tim
         log.error("hilgate drives: %s", err)
         note.status(f"rig file refused: {err}")
         return EXIT_CONFIG
+    if rig.executive.clock == "realtime":
+        from hilgate.executive import realtime_setup
+
+        for w in realtime_setup(priority=rig.executive.realtime_priority, cpu_affinity=(),
+                                lock_memory=rig.executive.lock_memory):
+            log.warning("realtime: %s", w)
     try:
         buses = open_rig_buses(rig, watch_tpdos=False, opener=bus_opener)
     except TransportError as err:

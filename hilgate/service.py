@@ -189,6 +189,12 @@ class BufferedBus(can.BusABC):
     def pending(self) -> int:
         return len(self._queue)
 
+    @property
+    def rx_queue(self) -> deque[can.Message]:
+        """The frames pulled and not yet read, oldest first, for a hot-path consumer that calls `pull()` and
+        then pops them itself (only popleft; never append or clear)."""
+        return self._queue
+
 
 def tpdo_cob_ids(rig: Rig, bus_name: str) -> set[int]:
     """The TPDO COB-IDs of every axis on one bus (CiA-301 pre-defined connection set, as configured)."""
@@ -221,15 +227,13 @@ def open_rig_buses(rig: Rig, *, watch_tpdos: bool = True,
 
 
 def wait_readable(buses: Iterable[BufferedBus], timeout_s: float) -> int:
-    """Block until a frame is readable on any bus or `timeout_s` passed, then pull every bus; frames pulled.
+    """Block until a frame is readable on any bus or `timeout_s` passed, then pull the readable buses (every
+    bus without a file descriptor); returns the frames pulled.
 
     Uses select() on the buses' file descriptors; buses without one (in-process) are polled in short
     sleeps. Returns 0 on timeout.
     """
     buses = list(buses)
-    n = sum(b.pull() for b in buses)
-    if n or timeout_s <= 0.0:
-        return n
     fds: list[int] = []
     for b in buses:
         try:
@@ -237,14 +241,17 @@ def wait_readable(buses: Iterable[BufferedBus], timeout_s: float) -> int:
         except (NotImplementedError, OSError, AttributeError):
             fds = []
             break
-    if fds:
+    if fds:  # select first: frames already waiting make it return at once; only readable buses are read
         try:
-            readable, _, _ = select.select(fds, [], [], timeout_s)
+            readable, _, _ = select.select(fds, [], [], max(timeout_s, 0.0))
         except (OSError, ValueError):
             readable = []
         if not readable:
             return 0
-        return sum(b.pull() for b in buses)
+        return sum(b.pull() for b, fd in zip(buses, fds, strict=True) if fd in readable)
+    n = sum(b.pull() for b in buses)
+    if n or timeout_s <= 0.0:
+        return n
     deadline = time.monotonic() + timeout_s
     while True:
         time.sleep(min(200e-6, timeout_s))

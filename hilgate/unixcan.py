@@ -147,6 +147,9 @@ class UnixBus(can.BusABC):
             sock.close()
             raise can.CanOperationError(f"unix CAN channel {name!r}: cannot bind {self._path}: {err}") from err
         self._sock = sock
+        poller = select.poll()
+        poller.register(sock.fileno(), select.POLLIN)
+        self._poll = poller.poll
         self._peers: set[str] = set()
         self._next_scan = 0.0
         self._scan(time.monotonic())
@@ -224,6 +227,8 @@ class UnixBus(can.BusABC):
         """Every frame waiting now, oldest first (non-blocking; [] when none): the batch read of
         hilgate.service.BufferedBus.pull, without python-can's per-call recv() machinery. Standard-id data
         frames come as hilgate.transport.Frame; malformed datagrams are counted and dropped."""
+        if not self._poll(0):  # the usual empty read: one poll, no exception
+            return []
         out: list[can.Message] = []
         recvfrom = self._sock.recvfrom
         peers = self._peers

@@ -267,12 +267,13 @@ class Master:
 
         # -- routing of received frames, per bus ----------------------------------------------------
         self._bus_order: list[tuple[str, can.BusABC, dict[int, tuple[int, int]], dict[int, int]]] = []
-        # per bus: (LoopbackBus queue or None, its popleft, bus, non-PDO routes, TPDO routes cob -> slot,
-        # TPDO spans cob -> (image buffer, start, end, size, frame_size, slot))
+        # per bus: (rx deque or None, its popleft, the bus's pull or None, bus, non-PDO routes, TPDO routes
+        # cob -> slot, TPDO spans cob -> (image buffer, start, end, size, frame_size, slot))
         self._rx_plan: list[
             tuple[
                 deque[can.Message] | None,
                 Callable[[], can.Message] | None,
+                Callable[[], int] | None,
                 can.BusABC,
                 dict[int, tuple[int, int]],
                 dict[int, int],
@@ -290,9 +291,14 @@ class Master:
             tpdo_routes = self.image.tpdo_routes.get(name, {})
             spans = {cob: self._tpdo_spans[slot] for cob, slot in tpdo_routes.items()}
             self._bus_order.append((name, bus, routes, tpdo_routes))
-            queue = bus.rx_queue if isinstance(bus, LoopbackBus) else None
+            # a bus whose received frames sit in a deque (LoopbackBus, BufferedBus): popped here, after its
+            # `pull()` if it has one (BufferedBus: read everything its socket holds now into the deque)
+            queue = getattr(bus, "rx_queue", None)
+            if not isinstance(queue, deque):
+                queue = None
             pop = None if queue is None else queue.popleft
-            self._rx_plan.append((queue, pop, bus, routes, tpdo_routes, spans))
+            pull = getattr(bus, "pull", None) if queue is not None else None
+            self._rx_plan.append((queue, pop, pull, bus, routes, tpdo_routes, spans))
         # -- transmission, per bus: (send, send_many or None, [(cob_id, fd, buffer, start, end)])
         by_bus: dict[str, list[_RpdoFrame]] = {}
         for i, slot in enumerate(self.image.rpdo_slots):
@@ -661,8 +667,10 @@ class Master:
         n_rx = n_tpdo = n_unexpected = n_malformed = n_fresh = 0
         stamps = self._slot_stamp
         stamp = self._stamp
-        for queue, pop, bus, routes, tpdo_routes, spans in self._rx_plan:
-            if queue is not None and pop is not None:  # LoopbackBus: pop the messages themselves
+        for queue, pop, pull, bus, routes, tpdo_routes, spans in self._rx_plan:
+            if queue is not None and pop is not None:  # a deque of messages: pop the messages themselves
+                if pull is not None:
+                    pull()
                 while queue:
                     msg = pop()
                     n_rx += 1
