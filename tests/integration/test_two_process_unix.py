@@ -1,0 +1,137 @@
+"""Gateway and drives as two processes over the `unix` CAN interface (no SocketCAN needed), both clocks.
+
+The children are the ones of the SocketCAN tier (tests/vcan/support.py: `hilgate.service.run_gateway` and
+`hilgate.emulation.run_drives` in their own interpreters, released together); the buses are the rig file's
+with `interface = "unix"` (`--interface unix`), in a socket directory of this test.
+(1) lockstep: the run is the in-process `hilgate sim` of the same rig, cycle for cycle (same figures);
+(2) realtime, at 500 Hz: configuration, enabling and motion with the SYNC stream never pausing from the
+    first SYNC on (no SYNC-loss EMCY), READY=1 and WATCHDOG=1 from the gateway, exit 0 at the end of the
+    trajectory. 500 Hz, not the rig's 2 kHz: a round trip between two processes on these shared virtual
+    machines takes 0.2-0.5 ms (tests/bench/bench_two_process.py measures it), more than a 2 kHz period
+    leaves for it; the tracking at 500 Hz is the in-process sim's at 500 Hz, not the rig's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.vcan.support import REPO, Child
+
+RIG = str(REPO / "config" / "vcan-pa1.toml")
+UNIX: dict[str, dict[str, Any]] = {"bus": {"interface": "unix"}}
+SHORT: dict[str, dict[str, Any]] = {
+    **UNIX,
+    "trajectory": {"horizontal_amplitude_m": 0.0, "tilt_amplitude_deg": 0.0, "torsion_amplitude_deg": 0.0,
+                   "initial_dwell_s": 0.01, "dwell_s": 0.0, "final_dwell_s": 0.0,
+                   "redundancy_sweep_duration_s": 0.05, "ramp": {"min_duration_s": 0.01, "settle_s": 0.005}},
+    "executive": {"duration_s": 0.05, "stop_timeout_s": 0.01},
+}
+RT_RATE_HZ = 500
+REALTIME: dict[str, dict[str, Any]] = {**UNIX, "executive": {"rate_hz": RT_RATE_HZ, "clock": "realtime",
+                                                             "duration_s": 0.3}}
+TIMEOUT_S = 300.0  # wall-clock bound of a child's run, never asserted on
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    out = tmp_path_factory.mktemp("unix2p")
+    old = os.environ.get("HILGATE_CAN_DIR")
+    os.environ["HILGATE_CAN_DIR"] = str(out / "can")  # inherited by the children
+    log_dir = out / "logs"
+    log_dir.mkdir()
+    children: list[Child] = []
+
+    def child(role: str, name: str, **kw: Any) -> Child:
+        c = Child(role, kw, log_dir=log_dir, name=name)
+        children.append(c)
+        return c
+
+    try:
+        r: dict[str, Any] = {"out": out}
+        lock_d = child("drives", "lock_drives", config=RIG, overrides=SHORT)
+        lock_g = child("gateway", "lock_gateway", config=RIG, overrides=SHORT, lockstep_timeout_s=30.0,
+                       out_dir=str(out / "lock"))
+        rt_d = child("drives", "rt_drives", config=RIG, overrides=REALTIME)
+        rt_g = child("gateway", "rt_gateway", config=RIG, overrides=REALTIME, out_dir=str(out / "rt"))
+        r.update(lock_d=lock_d, lock_g=lock_g, rt_d=rt_d, rt_g=rt_g)
+        from hilgate.sim import SimOptions, run_sim
+
+        for name, ov in (("lock", SHORT), ("rt", REALTIME)):
+            ref_ov = {k: dict(v) for k, v in ov.items() if k != "bus"}
+            ref_ov.setdefault("executive", {})["clock"] = "lockstep"
+            r[f"ref_{name}"] = run_sim(SimOptions(config=Path(RIG), out_dir=out / f"ref_{name}", progress=False,
+                                                  plots=False, frame_log=False, extra_overrides=ref_ov))
+        for name, d, g in (("lock", lock_d, lock_g), ("rt", rt_d, rt_g)):
+            d.go()
+            r[f"{name}_drives_ready"] = d.notify.wait_for("READY=1", TIMEOUT_S, d.alive)
+            if r[f"{name}_drives_ready"]:
+                g.go()
+                r[f"{name}_code"] = g.wait(TIMEOUT_S)
+            d.signal(signal.SIGTERM)
+            r[f"{name}_drives_code"] = d.wait(60.0)
+            r[f"{name}_gateway_lines"] = g.notify.drain()
+        yield r
+    finally:
+        for c in children:
+            c.close()
+        if old is None:
+            os.environ.pop("HILGATE_CAN_DIR", None)
+        else:
+            os.environ["HILGATE_CAN_DIR"] = old
+
+
+def _summary(r: dict[str, Any], name: str) -> dict[str, Any]:
+    path = r["out"] / name / "summary.json"
+    assert path.is_file(), f"no summary from the {name} gateway: {r[f'{name}_g'].tail()}"
+    summary: dict[str, Any] = json.loads(path.read_text())
+    return summary
+
+
+def _check_clean_run(r: dict[str, Any], name: str) -> dict[str, Any]:
+    assert r[f"{name}_drives_ready"], r[f"{name}_d"].tail()
+    assert r.get(f"{name}_code") == 0, (r[f"{name}_g"].tail(), r[f"{name}_d"].tail())
+    assert r[f"{name}_drives_code"] == 0, r[f"{name}_d"].tail()
+    s = _summary(r, name)
+    assert s["faults"] == [] and s["outcome"] == "done", s["faults"]
+    assert any(e["event"] == "phase" and e["phase"] == "running" for e in s["events"]), \
+        "the executive never entered RUNNING (not every axis OPERATION_ENABLED)"
+    assert not [e for e in s["events"] if e["event"] == "emcy"], "an EMCY (e.g. 0x8100 SYNC lost) was reported"
+    return s
+
+
+def test_lockstep_over_unix_sockets_is_the_in_process_sim_cycle_for_cycle(runs: dict[str, Any]) -> None:
+    s = _check_clean_run(runs, "lock")
+    ref = runs["ref_lock"]
+    assert ref["faults"] == []
+    assert s["cycles"] == ref["cycles"] and s["motion_cycles"] == ref["motion_cycles"]
+    assert s["link"]["timeouts"] == 0
+    for key in ("position_rmse_mm", "position_maxe_mm", "orientation_rmse_deg"):
+        assert math.isfinite(s[key]) and s[key] > 0.0, key
+        assert s[key] == pytest.approx(ref[key], rel=1e-9), (key, s[key], ref[key])
+
+
+def test_realtime_across_two_processes_keeps_sync_flowing_from_configuration_to_motion(runs: dict[str, Any]) -> None:
+    s = _check_clean_run(runs, "rt")
+    ref = runs["ref_rt"]
+    assert s["clock"] == "realtime"
+    print(f"realtime over unix at {RT_RATE_HZ} Hz: {s['cycles']} cycles, {s['cycle']['overruns']} overruns, "
+          f"lateness p99 {s['cycle']['lateness_us'].get('p99', 0):.0f} us, link timeouts {s['link']['timeouts']}, "
+          f"position RMSE {s['position_rmse_mm']:.2f} mm (lockstep sim {ref['position_rmse_mm']:.2f} mm)")
+    assert s["motion_cycles"] == ref["motion_cycles"]  # the whole (truncated) trajectory, then the stop
+    # wall-clock jitter (late cycles, a TPDO a cycle late) changes the run, not its outcome: the position is
+    # tracked about as by the lockstep sim at this rate (at 500 Hz the controllers are near their margin, so
+    # the bound is loose; the orientation error, a few tenths of a degree, varies more and is not compared)
+    key = "position_rmse_mm"
+    assert math.isfinite(s[key]) and ref[key] / 3 <= s[key] <= ref[key] * 3, (key, s[key], ref[key])
+    lines = runs["rt_gateway_lines"]
+    assert "READY=1" in lines, lines
+    assert "WATCHDOG=1" in lines[lines.index("READY=1"):]
+    assert "STOPPING=1" in lines
