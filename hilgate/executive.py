@@ -171,6 +171,7 @@ class CycleStats:
     n: int = 0
     overruns: int = 0
     consecutive_overruns: int = 0
+    skipped_periods: int = 0  # realtime: periods without a cycle after a stall (run_cycles)
 
     def __post_init__(self) -> None:
         self.compute_ns = np.zeros(self.capacity, dtype=np.int64)
@@ -193,7 +194,7 @@ class CycleStats:
             return {"min": float(x.min()), "median": float(np.median(x)), "p99": float(np.percentile(x, 99)),
                     "p99_9": float(np.percentile(x, 99.9)), "max": float(x.max())}
 
-        out: dict[str, Any] = {"cycles": n, "overruns": self.overruns,
+        out: dict[str, Any] = {"cycles": n, "overruns": self.overruns, "skipped_periods": self.skipped_periods,
                                "compute_us": pct(self.compute_ns), "period_us": pct(self.period_ns[1:n + 1]
                                                                                   if n > 1 else self.period_ns),
                                "lateness_us": pct(self.lateness_ns)}
@@ -729,7 +730,8 @@ def run_cycles(ex: Executive, *, clock: str, peer: Peer | None, start_s: float, 
     `lateness_s(k)` (lockstep only, fault injection: the CPU taken away) makes cycle k start that much
     late in simulated time (never before the previous cycle's start plus T/4); the executive counts the
     lateness and the overruns exactly as in realtime, and the drives see the late SYNC.
-    realtime: absolute monotonic deadlines k·T from the start; lateness and overruns are measured.
+    realtime: absolute monotonic deadlines on the grid k·T from the start; lateness and overruns are measured;
+    after a stall longer than a period the missed periods are skipped, not made up (see the loop).
     `post_cycle(k, now_s)` runs after each cycle (e.g. the plant's fault check); returning False stops.
     """
     T = ex.period_s
@@ -765,8 +767,10 @@ def run_cycles(ex: Executive, *, clock: str, peer: Peer | None, start_s: float, 
                     on_progress(k)
         elif clock == "realtime":
             t0 = time.monotonic_ns()
+            grid = 0  # the deadline of the next cycle is t0 + grid T (grid = k unless periods were skipped)
+            behind_ns = 0  # how far the first missed deadline lies before that one
             while k < max_cycles and ex.phase is not Phase.DONE:
-                deadline = t0 + k * T_ns
+                deadline = t0 + grid * T_ns
                 while True:
                     now_ns = time.monotonic_ns()
                     if now_ns >= deadline:
@@ -774,7 +778,7 @@ def run_cycles(ex: Executive, *, clock: str, peer: Peer | None, start_s: float, 
                     remaining = deadline - now_ns
                     if remaining > 200_000:
                         time.sleep((remaining - 150_000) / 1e9)
-                lateness = now_ns - deadline
+                lateness = now_ns - deadline + behind_ns
                 now = start_s + (now_ns - t0) / 1e9
                 ex.begin_cycle(now)
                 if peer is not None:
@@ -788,6 +792,19 @@ def run_cycles(ex: Executive, *, clock: str, peer: Peer | None, start_s: float, 
                 k += 1
                 if on_progress is not None and k % 200 == 0:
                     on_progress(k)
+                # A deadline missed by more than a whole period (the process was stalled) is not made up by
+                # cycles back to back (a burst of SYNCs, every one of them an overrun): the next cycle starts
+                # at once, on the period grid, and counts as one overrun of its lateness from the first
+                # missed deadline; the periods left out are counted in stats.skipped_periods.
+                grid += 1
+                current = (time.monotonic_ns() - t0) // T_ns  # the period the clock is in now
+                if current > grid:
+                    skipped = current - grid
+                    ex.stats.skipped_periods += skipped
+                    behind_ns = skipped * T_ns
+                    grid = current
+                else:
+                    behind_ns = 0
         else:
             raise LifecycleError(f"unknown clock '{clock}' (lockstep or realtime)")
     finally:

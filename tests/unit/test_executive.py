@@ -4,6 +4,7 @@ no drives, no plant; every cycle's inputs are set by the test (Drake-style: the 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -346,3 +347,29 @@ def test_a_fault_records_the_reaction_and_the_quick_stop_with_their_cycles() -> 
     stopped = next(e for e in ex.events if e["event"] == "quick-stopped")
     assert reaction["cycle"] == ex.faults[0].cycle and "torque" in reaction["cause"]
     assert stopped["cycle"] == ex.quick_stopped_k >= reaction["cycle"]
+
+
+def test_realtime_skips_the_periods_of_a_stall_instead_of_making_them_up_back_to_back() -> None:
+    """A 60 ms stall at 0.5 ms periods: one overrun, the missed periods skipped and counted, then cycles on
+    the grid again (no burst of late cycles)."""
+    ex, m, _ = make(max_consecutive_overruns=3)
+    period_ns = ex.period_ns
+    stalled: list[int] = []
+
+    def post_cycle(k: int, now_s: float) -> bool:
+        if k == 20 and not stalled:
+            stalled.append(k)
+            time.sleep(0.06)  # the process is stopped for 120 periods
+        return True
+
+    ex.arm()
+    res = run_cycles(ex, clock="realtime", peer=None, start_s=0.0, max_cycles=200, gc_off=False,
+                     post_cycle=post_cycle)
+    st = ex.stats
+    assert res.cycles == 200
+    assert st.skipped_periods >= 0.06 * 1e9 / period_ns - 5  # about 120 periods left out, not made up
+    late = st.lateness_ns[:st.n] > period_ns
+    assert late[21]  # the first cycle after the stall is the overrun, late by the whole stall
+    assert st.lateness_ns[21] >= 0.05 * 1e9
+    # no burst: had the periods been made up, ~120 cycles in a row would be late and the limit (3) would trip
+    assert not [f for f in ex.faults if f.source == "overrun"]
