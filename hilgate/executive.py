@@ -152,7 +152,8 @@ class Fieldbus(Protocol):
 
 
 class Hooks(Protocol):
-    """Optional observers called once per cycle, outside the timed compute (records, telemetry)."""
+    """Optional observers called once per cycle, outside the timed compute (records, telemetry). A hook
+    with a `split_name` attribute is also timed on its own, into `stats.split(split_name)`."""
 
     def on_cycle(self, k: int, now_s: float, ex: Executive) -> None: ...
 
@@ -512,7 +513,13 @@ class Executive:
         self.last_now_s = now_s
         th0 = time.perf_counter_ns()
         for h in self.hooks:
-            h.on_cycle(self.k, now_s, self)
+            hook_split = getattr(h, "split_name", None)  # a hook timed on its own (split_us[name])
+            if hook_split is None or i >= s.capacity:
+                h.on_cycle(self.k, now_s, self)
+            else:
+                t_h = time.perf_counter_ns()
+                h.on_cycle(self.k, now_s, self)
+                s.split(hook_split)[i] = time.perf_counter_ns() - t_h
         if self.hooks and i < s.capacity:
             s.split("hooks")[i] = time.perf_counter_ns() - th0
         self.k += 1

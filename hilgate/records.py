@@ -32,9 +32,10 @@ def make_dtype(fields: Iterable[FieldSpec]) -> np.dtype:
 
 
 class RecordWriter:
-    """Appends rows to record.bin in batches. Columnar while filling (cheap inside a run loop):
-    `cols[name][i]` for the current row `i`, then `commit()`; rows are packed at each flush.
-    """
+    """Appends rows to record.bin in batches. Filled by field (cheap inside a run loop): `cols[name][i]`
+    for the current row `i`, then `commit()`. The batch is one packed structured array (`rows`; `cols` are
+    its field views), written as it is at each flush; `last_row()` is the row committed last (until the
+    next fill overwrites it), e.g. for a telemetry sample of the same layout."""
 
     def __init__(self, out_dir: str | Path, fields: Iterable[FieldSpec], *, batch_rows: int = 1000,
                  header: dict[str, Any] | None = None) -> None:
@@ -43,9 +44,11 @@ class RecordWriter:
         self.fields = list(fields)
         self.dtype = make_dtype(self.fields)
         self.batch_rows = batch_rows
-        self.cols: dict[str, np.ndarray] = {
-            name: np.zeros((batch_rows, *shape), dtype=dt) for name, dt, shape in self.fields}
+        self.rows = np.zeros(batch_rows, dtype=self.dtype)
+        self._row_bytes = self.rows.view(np.uint8).reshape(batch_rows, self.dtype.itemsize)
+        self.cols: dict[str, np.ndarray] = {name: self.rows[name] for name, _dt, _shape in self.fields}
         self.i = 0
+        self._last = -1
         self.rows_written = 0
         hdr = {"format": RECORD_FORMAT, "version": RECORD_VERSION,
                "fields": [[n, d, list(s)] for n, d, s in self.fields], "row_bytes": self.dtype.itemsize,
@@ -56,18 +59,22 @@ class RecordWriter:
         self._fh: IO[bytes] | None = (self.dir / "record.bin").open("wb")  # noqa: SIM115 - closed by close()
 
     def commit(self) -> None:
+        self._last = self.i
         self.i += 1
         if self.i == self.batch_rows:
             self.flush()
+
+    def last_row(self) -> np.ndarray:
+        """The bytes of the row committed last (the first row before any commit): a uint8 view of length
+        `dtype.itemsize` into the batch, valid until the next fill (copying it is one memcpy; a structured
+        np.void would be copied field by field)."""
+        return self._row_bytes[self._last if self._last >= 0 else 0]
 
     def flush(self) -> None:
         n = self.i
         if self._fh is None or n == 0:
             return
-        packed = np.zeros(n, dtype=self.dtype)
-        for name, col in self.cols.items():
-            packed[name] = col[:n]
-        self._fh.write(packed.tobytes())
+        self._fh.write(self.rows[:n].tobytes())
         self._fh.flush()
         self.rows_written += n
         self.i = 0

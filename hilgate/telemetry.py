@@ -565,7 +565,8 @@ class TelemetryPublisher:
                  fill: Fill | None = None, *, session: zenoh.Session | None = None, config_digest: str = "",
                  meta: dict[str, Any] | None = None, status_period_s: float = 0.1, idle_status_s: float = 1.0,
                  event_capacity: int = 1024, poll_s: float = 0.002, close_timeout_s: float = 2.0,
-                 block_timeout_s: float = 1.0) -> None:
+                 block_timeout_s: float = 1.0, row_source: Callable[[], np.ndarray] | None = None,
+                 row_dtype: np.dtype | None = None) -> None:
         import zenoh
 
         self._z = zenoh
@@ -582,6 +583,21 @@ class TelemetryPublisher:
         self._has_cycle = "cycle" in self.layout.names
         self._has_time = "time_s" in self.layout.names
         self._fill: Fill = fill if fill is not None else make_executive_fill(self.layout.names)
+        if row_source is not None:
+            # the sample is a row another hook (the run record) has just written, in the same layout: one
+            # copy of its bytes (`row_source()`, uint8) instead of a second fill; `row_dtype` is that row's
+            # layout, checked here to be byte for byte the samples' one
+            if row_dtype is None or np.dtype(row_dtype) != self.layout.dtype:
+                raise ConfigError(f"telemetry row source layout {row_dtype} differs from the samples' "
+                                  f"{self.layout.dtype}")
+            ring_bytes = self.ring.rows.view(np.uint8).reshape(self.ring.capacity, self.layout.dtype.itemsize)
+
+            def copy_row(cols: dict[str, np.ndarray], slot: int, ex: Executive) -> None:
+                ring_bytes[slot] = row_source()
+
+            self._has_cycle = self._has_time = False  # the source row carries them (the same cycle's)
+
+            self._fill = copy_row
         self.config_digest = config_digest
         self.status_period_s = status_period_s
         self.idle_status_s = idle_status_s
@@ -662,6 +678,8 @@ class TelemetryPublisher:
     def attach(self, ex: Executive) -> None:
         """Let status and queries describe `ex` before its first cycle (optional; on_cycle attaches too)."""
         self._ex = ex
+
+    split_name = "telemetry"  # the executive times this hook on its own (stats split_us["telemetry"])
 
     def on_cycle(self, k: int, now_s: float, ex: Executive) -> None:
         """Copy cycle k's sample into the ring (every `decimation`-th cycle); forward new executive events."""

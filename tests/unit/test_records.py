@@ -57,3 +57,15 @@ def test_not_a_record_is_refused(tmp_path: Path) -> None:
     (tmp_path / "record.bin").write_bytes(b"")
     with pytest.raises(ValueError, match="not a hilgate run record"):
         load_run(tmp_path)
+
+
+def test_last_row_is_the_bytes_of_the_row_committed_last_also_right_after_a_flush(tmp_path: Path) -> None:
+    w = RecordWriter(tmp_path, [("cycle", "i8", ()), ("q", "f8", (3,))], batch_rows=2)
+    for k in range(3):
+        w.cols["cycle"][w.i] = k
+        w.cols["q"][w.i] = (k, k + 0.5, -k)
+        w.commit()
+        row = np.frombuffer(w.last_row().tobytes(), dtype=w.dtype)[0]
+        assert int(row["cycle"]) == k and tuple(row["q"]) == (k, k + 0.5, -k)
+    w.close()
+    assert load_run(tmp_path)["cycle"].tolist() == [0, 1, 2]
