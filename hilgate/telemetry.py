@@ -990,6 +990,10 @@ def publisher_from_rig(rig: Rig, fields: list[FieldSpec], fill: Fill | None = No
     """The rig's publisher (None when [telemetry] enabled = false), with its name and config digest."""
     if not rig.telemetry.enabled:
         return None
+    # the publisher thread wakes a few times per batch, not every few cycles: each wake takes the GIL from
+    # the cycle (a forced switch when the cycle never sleeps, in lockstep)
+    batch_s = rig.telemetry.batch * rig.telemetry.decimation / rig.executive.rate_hz
+    kwargs.setdefault("poll_s", min(max(batch_s / 4.0, 0.002), 0.025))
     kwargs.setdefault("config_digest", rig.digest())
     kwargs.setdefault("meta", {"rate_hz": rig.executive.rate_hz, "platform": rig.rig.platform})
     return TelemetryPublisher(rig.telemetry, rig.rig.name, fields, fill, **kwargs)

@@ -112,7 +112,7 @@ def _q(x: np.ndarray) -> dict[str, float]:
 
 
 def run_case(case: str, duration_s: float, out: Path, *, split: bool,
-             frame_log: bool | None) -> dict[str, Any]:
+             frame_log: bool | None, clock: str = "lockstep") -> dict[str, Any]:
     """One `hilgate sim` run (build, configure, arm, run, shutdown, close) in case `case`."""
     ctx = mp.get_context("spawn")
     overrides: dict[str, dict[str, Any]] = {}
@@ -121,7 +121,7 @@ def run_case(case: str, duration_s: float, out: Path, *, split: bool,
         endpoint = f"tcp/127.0.0.1:{_free_port()}"
         overrides["telemetry"] = {"enabled": True, "endpoint": endpoint, "listen": True}
     sim = build_sim(SimOptions(config=CONFIG, duration_s=duration_s, out_dir=out, progress=False, plots=False,
-                               frame_log=frame_log, extra_overrides=overrides))
+                               frame_log=frame_log, extra_overrides=overrides, clock=clock))
     tel = sim.telemetry
     child = None
     counts = ctx.Array("q", 4)  # batches, rows, undecodable, max header.dropped
@@ -211,6 +211,8 @@ def main() -> None:
     ap.add_argument("--no-frame-log", action="store_true",
                     help="no CAN frame log (the rig writes one; its drain every 50th cycle is in hooks)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                    help="lockstep (default; the cycle never sleeps) or realtime (2 kHz of wall time)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     runs: dict[str, list[dict[str, Any]]] = {c: [] for c in CASES}
@@ -219,7 +221,7 @@ def main() -> None:
             for case in CASES:
                 out = Path(tmp) / f"{case.replace('+', '-')}-{rep}"
                 runs[case].append(run_case(case, args.duration, out, split=not args.no_split,
-                                          frame_log=False if args.no_frame_log else None))
+                                          frame_log=False if args.no_frame_log else None, clock=args.clock))
     agg = {c: _aggregate(runs[c]) for c in CASES}
     ratios: dict[str, Any] = {}
     for case in CASES[1:]:
@@ -228,7 +230,7 @@ def main() -> None:
             per_rep = [on[key]["p99"] / off[key]["p99"] for on, off in pairs]
             ratios[f"{case}/{key}"] = {"p99_ratio_of_medians": agg[case][key]["p99"] / agg["off"][key]["p99"],
                                        "p99_ratio_per_repetition": per_rep}
-    res = {"config": str(CONFIG), "duration_s": args.duration, "repeat": args.repeat,
+    res = {"config": str(CONFIG), "duration_s": args.duration, "repeat": args.repeat, "clock": args.clock,
            "frame_log": not args.no_frame_log,
            "controller": runs["off"][0]["controller"], "cases": agg, "ratios": ratios, "runs": runs,
            "bench_wall_s": time.perf_counter() - t0}
@@ -240,7 +242,7 @@ def main() -> None:
 
 def _print_table(res: dict[str, Any]) -> None:
     agg = res["cases"]
-    print(f"hilgate sim lockstep, {Path(res['config']).name}, controller {res['controller']}, "
+    print(f"hilgate sim {res['clock']}, {Path(res['config']).name}, controller {res['controller']}, "
           f"{res['duration_s']:g} s of trajectory, frame log {'on' if res['frame_log'] else 'off'}")
     print(f"median of {res['repeat']} interleaved repetitions, RUNNING-phase cycles, µs per cycle")
     print(f"{'case':<7} {'cycles':>6} | {'compute med/p99/p99.9':>23} {'p99 spread':>13} | "
