@@ -315,10 +315,10 @@ class Executive:
         (`master.read_drive_states`): a drive in FAULT (or FAULT REACTION ACTIVE) or with the warning bit
         set (statusword bit 7: an active error, e.g. the loss of SYNC or of the master's heartbeat it
         reacted to) is listed in `pending_faults`, and `arm()` then refuses without an explicit reset. (A
-        drive whose heartbeat consumer saw the master's heartbeat stop holds that error after a clean stop
-        too, once 0x1016's time has passed: the drive side cannot tell a crash from a stop, so both need
-        the reset.) `reset_faults=True` is that reset at boot: NMT reset node (the drives' application and
-        error state restart) instead of reset communication.
+        gateway that crashed, or ended on a fault, leaves its drives watching its heartbeat, which stops:
+        they hold that error. A clean end releases them first: `Master.shutdown(release=True)`.)
+        `reset_faults=True` is that reset at boot: NMT reset node (the drives' application and error state
+        restart) instead of reset communication.
         The drives stay PRE-OPERATIONAL: `arm()` starts them (NMT start) as its last step, right before
         the cycle loop, so that from their first SYNC on the SYNC stream and the master's heartbeat never
         pause (a drive watches both only once it has seen them; a pause between a configuration cycle

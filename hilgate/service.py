@@ -335,7 +335,9 @@ class BusLink:
         return {"waits": self.waits, "timeouts": self.timeouts, "lost": self.lost,
                 "last_missing": {k: [hex(c) for c in v] for k, v in self.last_missing.items()},
                 "frames_read": sum(b.frames_read for b in self.buses),
-                "receive_errors": sum(b.receive_errors for b in self.buses)}
+                "receive_errors": sum(b.receive_errors for b in self.buses),
+                # frames a peer's full receive queue lost (unix buses count them; 0 elsewhere)
+                "dropped_tx": sum(int(getattr(b.inner, "dropped_tx", 0)) for b in self.buses)}
 
 
 class LinkWaiter:
@@ -431,11 +433,12 @@ def cross_process_wiring(buses: Mapping[str, BufferedBus], *, clock: str, period
     return Wiring(peer=link, config_waiter=config_waiter, end_waiter=end_waiter_rt, link=link)
 
 
-def in_process_wiring(emulator: Any, *, step_s: float = 50e-6) -> Wiring:
-    """Drives in this process (tests): the emulator is polled by the waiters and by run_cycles (lockstep)."""
+def in_process_wiring(emulator: Any, *, step_s: float = 50e-6, start_s: float = 0.0) -> Wiring:
+    """Drives in this process (tests): the emulator is polled by the waiters and by run_cycles (lockstep);
+    simulated time starts at `start_s` (a later gateway session against the same drives starts later)."""
     from hilgate.executive import LockstepWaiter
 
-    config_waiter = LockstepWaiter(emulator, step_s=step_s)
+    config_waiter = LockstepWaiter(emulator, start_s=start_s, step_s=step_s)
 
     def end_waiter(t: float) -> Waiter:
         return LockstepWaiter(emulator, start_s=t, step_s=step_s)
@@ -615,6 +618,7 @@ class GatewayService:
         self.error: BaseException | None = None
         self.summary: dict[str, Any] = {}
         self.shutdown_clean: bool | None = None
+        self.released = False  # the drives were released at shutdown (NMT reset communication, then stop)
         self.result: Any = None
         ex_cfg = rig.executive
         self.period_s = ex_cfg.period_s
@@ -749,8 +753,13 @@ class GatewayService:
         link = self.wiring.link
         if link is not None and link.lost:
             kwargs = {"quick_stop_timeout_s": 10 * T, "disable_timeout_s": 10 * T}
+        # a clean end (trajectory done or stopped by a signal, no fault) releases the drives: nothing left
+        # for the next gateway to reset; after a fault or an error they keep what they saw (Master.shutdown)
+        release = self.outcome in ("done", "stopped") and not self.ex.faults and self.error is None
+        self.released = release
         try:
-            self.shutdown_clean = bool(self.master.shutdown(self.wiring.end_waiter(end_s), **kwargs))
+            self.shutdown_clean = bool(self.master.shutdown(self.wiring.end_waiter(end_s), release=release,
+                                                            **kwargs))
         except HilgateError as err:  # shutdown never raises by contract; be safe on the way out
             log.error("shutdown: %s", err)
             self.shutdown_clean = False
@@ -767,7 +776,8 @@ class GatewayService:
         s: dict[str, Any] = {
             "exit_code": code, "outcome": self.outcome, "stop_reason": self.stop_reason,
             "error": str(self.error) if self.error else None, "clock": self.clock,
-            "shutdown_clean": self.shutdown_clean, "faults": [f.as_dict() for f in ex.faults],
+            "shutdown_clean": self.shutdown_clean, "drives_released": self.released,
+            "faults": [f.as_dict() for f in ex.faults],
             "link": self.wiring.link.counters() if self.wiring.link is not None else None,
             "stale_nmt_reports_dropped": self.nmt_grace.dropped,
             "notify": {"sent": self.notifier.sent, "send_errors": self.notifier.send_errors,

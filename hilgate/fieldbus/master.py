@@ -212,6 +212,7 @@ class Master:
                 "events_dropped",
                 "state_changes",
                 "bad_requests",
+                "release_boot_missing",
             ),
             0,
         )
@@ -511,10 +512,18 @@ class Master:
         quick_stop_timeout_s: float = 1.0,
         disable_timeout_s: float = 0.2,
         standstill_rad_s: float = 0.05,
+        release: bool = False,
+        release_timeout_s: float = 0.2,
     ) -> bool:
         """Quick stop (wait until stopped), disable voltage, NMT stop. Safe to call twice, never raises.
 
-        Returns True when every axis reached switch on disabled (or was in fault) in time.
+        `release` (a clean end: no fault, nothing left to acknowledge): NMT reset communication before the
+        NMT stop, waiting up to `release_timeout_s` for the boot-ups. The drives' communication objects go
+        back to their defaults, among them the heartbeat consumer of the master (0x1016) and the SYNC watch
+        (0x1006), so nothing is left watching a master that goes away and no error is left behind: the next
+        gateway enables them without a reset. Without it (after a fault, or a crash that never gets here)
+        their heartbeat consumers report the master's loss (EMCY 0x8130) and the next gateway needs the
+        explicit reset. Returns True when every axis reached switch on disabled (or was in fault) in time.
         """
         if self.lifecycle is Lifecycle.SHUT_DOWN:
             return True
@@ -527,6 +536,17 @@ class Master:
             clean &= self._cycle_until(waiter, disable_timeout_s, self._disabled)
         try:
             if self.lifecycle is not Lifecycle.UNCONFIGURED:
+                if release:
+                    self._booted = set()
+                    self._expect_boot = True
+                    self._send_nmt(NmtCommand.RESET_COMMUNICATION)
+                    try:
+                        self._wait_for(waiter, waiter.now() + release_timeout_s,
+                                       lambda: len(self._booted) == self.n_axes)
+                    except HilgateTimeoutError:  # the NMT stop goes out anyway; the next boot() resets again
+                        self.counters["release_boot_missing"] += self.n_axes - len(self._booted)
+                    finally:
+                        self._expect_boot = False
                 self._send_nmt(NmtCommand.STOP_REMOTE_NODE)
                 waiter.wait(0.0)  # let the drives take it
         except TransportError:

@@ -122,6 +122,23 @@ class InProcessRig:
         for b in [*self.gw_buses.values(), *self.drv_buses.values()]:
             b.shutdown()
 
+    def next_session(self, *, idle_s: float, reset_faults: bool = False) -> service.GatewayService:
+        """A new gateway (new master and task) against the same drives, `idle_s` of drive time later."""
+        from hilgate.motion import HybridMotionTask
+
+        t = self.emulator_time_s()
+        for i in range(round(idle_s / T)):  # the drives live on meanwhile (heartbeat consumers, timeouts)
+            self.emulator.poll(t + (i + 1) * T)
+        desc, kin = load_robot(self.rig)
+        task = HybridMotionTask(desc=desc, kin=kin, config=build_task_config(self.rig), period_s=T,
+                                duration_s=self.rig.executive.duration_s)
+        wiring = service.in_process_wiring(self.emulator, start_s=t + idle_s + T)
+        return service.GatewayService(self.rig, task, self.gw_buses, wiring, clock="lockstep",
+                                      reset_faults=reset_faults)
+
+    def emulator_time_s(self) -> float:
+        return max(d.now_s for d in self.drives)
+
 
 def test_sigterm_while_running_quick_stops_disables_and_stops_every_drive(listener: NotifyListener,
                                                                            tmp_path: Path) -> None:
@@ -621,3 +638,40 @@ def test_nmt_start_grace_drops_only_the_first_stale_pre_operational_report_per_n
     m.pending = [stale, other, again, stopped, late]
     assert m.drain_events() == [other, again, stopped, late]  # one per node, pre-op only, within 60 ms
     assert grace.dropped == 1
+
+
+@pytest.mark.parametrize("end", ["clean", "fault"])
+def test_a_clean_end_releases_the_drives_and_a_fault_leaves_them_to_an_explicit_reset(end: str) -> None:
+    """A clean end (NMT reset communication, then stop) leaves no error behind: the next gateway enables the
+    drives as they are. After a fault the drives are only NMT-stopped: their heartbeat consumers report the
+    master's loss (EMCY 0x8130) and the next gateway refuses to enable them without the explicit reset."""
+    holder: list[InProcessRig] = []
+
+    def post_cycle(k: int, now_s: float) -> bool:
+        ex = holder[0].service.ex
+        if end == "fault" and ex.phase is Phase.RUNNING and ex.k_motion == 20 and not ex.faults:
+            ex.fault(now_s, "test", "a gateway-side fault (no drive error)")
+        return True
+
+    r = InProcessRig(f"release-{end}", post_cycle=post_cycle)
+    holder.append(r)
+    try:
+        first = r.service.run()
+        assert first == (service.EXIT_OK if end == "clean" else service.EXIT_FAULT)
+        assert r.service.summary["drives_released"] is (end == "clean")
+        assert all(d.nmt_state is NmtState.STOPPED for d in r.drives)
+        assert all(d.state is DriveState.SWITCH_ON_DISABLED for d in r.drives)  # no drive error either way
+        second = r.next_session(idle_s=0.3)  # longer than the drives' 60 ms watch of the master's heartbeat
+        code = second.run()
+        if end == "clean":
+            assert code == service.EXIT_OK, second.summary
+            assert second.summary["faults"] == [] and second.ex.pending_faults == []
+        else:
+            assert code == service.EXIT_ERROR
+            assert "explicit reset" in str(second.error)
+            assert all(p["statusword"] & 0x0080 for p in second.ex.pending_faults)
+            assert len(second.ex.pending_faults) == len(r.drives)
+            third = r.next_session(idle_s=0.01, reset_faults=True)
+            assert third.run() == service.EXIT_OK, third.summary
+    finally:
+        r.close()

@@ -56,7 +56,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
 
     try:
         r: dict[str, Any] = {"out": out}
-        lock_d = child("drives", "lock_drives", config=RIG, overrides=SHORT)
+        # (a wall-clock gap of silence_timeout_s would start the drives' free run: not while the machine is busy)
+        lock_d = child("drives", "lock_drives", config=RIG, overrides=SHORT, silence_timeout_s=60.0)
         lock_g = child("gateway", "lock_gateway", config=RIG, overrides=SHORT, lockstep_timeout_s=30.0,
                        out_dir=str(out / "lock"))
         rt_d = child("drives", "rt_drives", config=RIG, overrides=REALTIME)
@@ -113,6 +114,7 @@ def test_lockstep_over_unix_sockets_is_the_in_process_sim_cycle_for_cycle(runs: 
     assert ref["faults"] == []
     assert s["cycles"] == ref["cycles"] and s["motion_cycles"] == ref["motion_cycles"]
     assert s["link"]["timeouts"] == 0
+    print(f"lockstep over unix: link {s['link']}")
     for key in ("position_rmse_mm", "position_maxe_mm", "orientation_rmse_deg"):
         assert math.isfinite(s[key]) and s[key] > 0.0, key
         assert s[key] == pytest.approx(ref[key], rel=1e-9), (key, s[key], ref[key])
