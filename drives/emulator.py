@@ -247,6 +247,8 @@ class DriveEmulator:
                 if len(data) > 1:
                     self.counters.malformed += 1
                     return
+                if lane.sync_seen > self.counters.cycles:  # the next cycle's SYNC: step the set just completed
+                    self._complete_cycles(now_s)
                 lane.sync_seen += 1
                 self._syncs_seen += 1
                 for handler, d in targets:
@@ -263,6 +265,11 @@ class DriveEmulator:
             if len(data) > 1:
                 self.counters.malformed += 1
                 return
+            # A SYNC of the next cycle while the set of this lane's last SYNC is complete but not yet stepped
+            # (across processes: a fast gateway's SYNC arrives during the poll that completed the set): the
+            # plant steps first, so that these drives sample the state after it, as in one process.
+            if lane.sync_seen > self.counters.cycles:
+                self._complete_cycles(now_s)
             lane.sync_seen += 1
             self._syncs_seen += 1
             batch: list[can.Message] = []

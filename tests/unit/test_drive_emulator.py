@@ -241,3 +241,49 @@ def test_tpdo1_statusword_and_position_decode_helper():
         rig.loads[1].angle_rad = -1.0
         frames = dict(rig.cycle())
         assert tpdo1(frames[0x181]) == (0x0240, -2608)
+
+
+def test_a_sync_of_the_next_cycle_is_handled_only_after_the_plant_stepped_for_the_last_complete_set():
+    """Across processes a fast gateway's next SYNC can reach a bus while the emulator is still in the poll that
+    completed the last set: its drives must sample the plant after that set's step, not before it."""
+    steps = [0]
+
+    class CountingLoad(InertiaLoad):
+        def __init__(self) -> None:
+            super().__init__(1.0)
+            self.seen: list[int] = []
+
+        def read(self) -> tuple[float, float]:
+            self.seen.append(steps[0])  # plant steps done when the drive samples its encoder
+            return super().read()
+
+    a_drive, a_gw = LoopbackBus("ord-a"), LoopbackBus("ord-a")
+    b_drive, b_gw = LoopbackBus("ord-b"), LoopbackBus("ord-b")
+    try:
+        template = load_template()
+        la, lb = CountingLoad(), CountingLoad()
+        drives = {"a": [EmulatedDrive(1, template, la, a_drive.send)],
+                  "b": [EmulatedDrive(2, template, lb, b_drive.send)]}
+
+        def on_cycle() -> None:
+            steps[0] += 1
+
+        emulator = DriveEmulator({"a": a_drive, "b": b_drive}, drives, on_cycle)
+        emulator.poll(0.0)
+        for gw in (a_gw, b_gw):
+            gw.send(make_message(0x000, b"\x01\x00"))  # NMT start: the drives sample on SYNC
+        emulator.poll(0.0)
+        la.seen.clear()
+        lb.seen.clear()
+        a_gw.send(make_message(0x080, b""))
+        b_gw.send(make_message(0x080, b""))
+        b_gw.send(make_message(0x080, b""))  # bus b: the next cycle's SYNC is already there
+        emulator.poll(0.0005)
+        assert la.seen[:1] == [0] and lb.seen[:2] == [0, 1]  # SYNC 2 sampled after the step of set 1
+        assert steps[0] == 1 and emulator.counters.cycles == 1
+        a_gw.send(make_message(0x080, b""))
+        emulator.poll(0.001)
+        assert steps[0] == 2 and la.seen[-1] == 1
+    finally:
+        for bus in (a_drive, a_gw, b_drive, b_gw):
+            bus.shutdown()
