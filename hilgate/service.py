@@ -777,6 +777,7 @@ class GatewayService:
             "exit_code": code, "outcome": self.outcome, "stop_reason": self.stop_reason,
             "error": str(self.error) if self.error else None, "clock": self.clock,
             "shutdown_clean": self.shutdown_clean, "drives_released": self.released,
+            "shutdown": dict(getattr(self.master, "shutdown_report", {}) or {}),
             "faults": [f.as_dict() for f in ex.faults],
             "link": self.wiring.link.counters() if self.wiring.link is not None else None,
             "stale_nmt_reports_dropped": self.nmt_grace.dropped,

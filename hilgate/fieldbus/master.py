@@ -324,6 +324,7 @@ class Master:
 
         # -- SDO (configuration stage only) ----------------------------------------------------------
         self._sdo_open = False
+        self.shutdown_report: dict[str, Any] = {}  # how the last shutdown() went (steps, times, states)
         self._sdo_inbox: list[deque[bytes]] = [deque(maxlen=64) for _ in range(n)]
         self.sdo: list[SdoClient] = [
             SdoClient(
@@ -528,12 +529,22 @@ class Master:
         if self.lifecycle is Lifecycle.SHUT_DOWN:
             return True
         clean = True
+        report: dict[str, Any] = {}
+        self.shutdown_report = report
         if self.lifecycle is Lifecycle.ACTIVE:
             self.set_torque_nm(np.zeros(self.n_axes))
             self.request_state(State402.QUICK_STOP_ACTIVE)
-            clean &= self._cycle_until(waiter, quick_stop_timeout_s, lambda: self._stopped(standstill_rad_s))
+            t0 = waiter.now()
+            report["stopped"] = self._cycle_until(waiter, quick_stop_timeout_s,
+                                                  lambda: self._stopped(standstill_rad_s))
+            report["quick_stop_s"] = waiter.now() - t0
             self.request_state(State402.SWITCH_ON_DISABLED)
-            clean &= self._cycle_until(waiter, disable_timeout_s, self._disabled)
+            t0 = waiter.now()
+            report["disabled"] = self._cycle_until(waiter, disable_timeout_s, self._disabled)
+            report["disable_s"] = waiter.now() - t0
+            report["states"] = [st.name for st in self.state]
+            report["max_speed_rad_s"] = float(np.nanmax(np.abs(self.velocity_rad_s))) if self.n_axes else 0.0
+            clean &= report["stopped"] and report["disabled"]
         try:
             if self.lifecycle is not Lifecycle.UNCONFIGURED:
                 if release:

@@ -137,3 +137,103 @@ def test_realtime_across_two_processes_keeps_sync_flowing_from_configuration_to_
     assert "READY=1" in lines, lines
     assert "WATCHDOG=1" in lines[lines.index("READY=1"):]
     assert "STOPPING=1" in lines
+
+
+# -- the command line, as systemd runs it ------------------------------------------------------------------
+STOP_TIMEOUT_S = 10.0  # config/systemd/hilgate.service TimeoutStopSec
+
+
+def test_hilgate_run_under_a_notify_socket_quick_stops_disables_and_stops_by_nmt_on_sigterm(tmp_path: Path) -> None:
+    """`hilgate drives` and `hilgate run` as commands (lockstep, unix buses), each with its own
+    NOTIFY_SOCKET: READY=1 once every axis is enabled, WATCHDOG=1 while it runs; SIGTERM mid-trajectory: on the
+    bus (a third endpoint listens on leg1) quick-stop controlwords, then disable voltage, then NMT; exit 0."""
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from hilgate.unixcan import UnixBus
+    from tests.vcan.support import Notify
+
+    can_dir = tmp_path / "can"
+    env = dict(os.environ, HILGATE_CAN_DIR=str(can_dir), PYTHONPATH=str(REPO))
+    env.pop("WATCHDOG_USEC", None)
+    # lockstep at the rig's 2 kHz: at 500 Hz the emulated drives' quick-stop braking, computed once per SYNC,
+    # does not settle within the stop timeout (a shutdown that is not clean); the realtime run is tested above
+    args = ["--config", RIG, "--interface", "unix", "--clock", "lockstep"]
+    old_dir = os.environ.get("HILGATE_CAN_DIR")
+    os.environ["HILGATE_CAN_DIR"] = str(can_dir)  # for the listening endpoint in this process
+    sniff = UnixBus("vcan0")  # leg1's channel: nodes 1-3
+    frames: list[tuple[float, int, bytes]] = []
+    done = threading.Event()
+
+    def listen() -> None:
+        import select
+
+        while not done.is_set():
+            select.select([sniff.fileno()], [], [], 0.05)
+            t = time.monotonic()
+            frames.extend((t, m.arbitration_id, bytes(m.data)) for m in sniff.receive_all())
+
+    reader = threading.Thread(target=listen, daemon=True)
+    reader.start()
+    drives_notify, gw_notify = Notify("cli-drives"), Notify("cli-gw")
+    drives_log, gw_log = (tmp_path / "drives.log").open("w"), (tmp_path / "gateway.log").open("w")
+    drives = subprocess.Popen([sys.executable, "-m", "hilgate.cli", "drives", *args], cwd=REPO,
+                              env=dict(env, NOTIFY_SOCKET=drives_notify.path), stdout=subprocess.DEVNULL,
+                              stderr=drives_log)
+    gateway = None
+    try:
+        assert drives_notify.wait_for("READY=1", TIMEOUT_S, lambda: drives.poll() is None), \
+            (tmp_path / "drives.log").read_text()
+        gateway = subprocess.Popen([sys.executable, "-m", "hilgate.cli", "run", *args, "--out", str(tmp_path / "run")],
+                                   cwd=REPO, env=dict(env, NOTIFY_SOCKET=gw_notify.path),
+                                   stdout=subprocess.DEVNULL, stderr=gw_log)
+        assert gw_notify.wait_for("READY=1", TIMEOUT_S, lambda: gateway.poll() is None), \
+            (tmp_path / "gateway.log").read_text()
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and gateway.poll() is None:
+            lines = gw_notify.lines()
+            if lines[lines.index("READY=1"):].count("WATCHDOG=1") >= 2:
+                break
+            time.sleep(0.05)
+        assert gateway.poll() is None, "the gateway ended before the signal"
+        t_signal = time.monotonic()
+        gateway.send_signal(signal.SIGTERM)
+        code = gateway.wait(STOP_TIMEOUT_S)
+        t_exit = time.monotonic()
+    finally:
+        for p in (gateway, drives):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        drives_code = drives.wait(30)
+        done.set()
+        reader.join(5)
+        sniff.shutdown()
+        drives_notify.close()
+        gw_notify.close()
+        drives_log.close()
+        gw_log.close()
+        if old_dir is None:
+            os.environ.pop("HILGATE_CAN_DIR", None)
+        else:
+            os.environ["HILGATE_CAN_DIR"] = old_dir
+    assert code == 0, (tmp_path / "gateway.log").read_text()
+    assert t_exit - t_signal < STOP_TIMEOUT_S
+    assert drives_code == 0
+    lines = gw_notify.lines()
+    ready = lines.index("READY=1")
+    assert lines[ready:].count("WATCHDOG=1") >= 2 and "WATCHDOG=1" not in lines[:ready]
+    assert "STOPPING=1" in lines[ready:]
+    # the bus after the signal: RPDOs of nodes 1-3 (controlword, torque) and NMT commands
+    after = [(cob, data) for t, cob, data in frames if t >= t_signal]
+    cws = [int.from_bytes(d[0:2], "little") for cob, d in after if 0x201 <= cob <= 0x203]
+    quick = [i for i, cw in enumerate(cws) if cw & 0x0007 == 0x0002]  # quick stop: bits 0-2 = 0b010
+    assert quick, [hex(c) for c in cws[:20]]
+    assert any(cw & 0x0002 == 0 for cw in cws[quick[0]:]), "no disable voltage after the quick stop"
+    nmt = [d for cob, d in after if cob == 0x000]
+    assert nmt and nmt[-1] == b"\x02\x00", nmt  # NMT stop, to all nodes, last
+    assert b"\x82\x00" in nmt  # a clean end: reset communication first (releases the drives)
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["outcome"] == "stopped" and s["stop_reason"] == "SIGTERM" and s["faults"] == []
+    assert s["drives_released"] is True and s["shutdown_clean"] is True, s["shutdown"]
