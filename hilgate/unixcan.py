@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import itertools
+import logging
 import os
 import re
 import select
@@ -33,6 +34,8 @@ import can
 from hilgate.transport import Frame
 
 __all__ = ["UnixBus", "decode_frame", "encode_frame", "unix_can_dir"]
+
+log = logging.getLogger(__name__)
 
 _CAN_EFF_FLAG = 0x8000_0000
 _CAN_RTR_FLAG = 0x4000_0000
@@ -50,6 +53,24 @@ _fd_unpack = _FD.unpack
 _classic_pack = _CLASSIC.pack
 _classic_unpack = _CLASSIC.unpack
 _monotonic = time.monotonic
+
+
+_QLEN_CHECKED: list[bool] = []
+
+
+def _check_queue_length() -> None:
+    """Warn once per process when the kernel keeps fewer datagrams per receiver than a few cycles' frames."""
+    if _QLEN_CHECKED:
+        return
+    _QLEN_CHECKED.append(True)
+    try:
+        qlen = int(Path("/proc/sys/net/unix/max_dgram_qlen").read_text())
+    except (OSError, ValueError):
+        return
+    if qlen < 64:
+        log.warning("unix CAN: net.unix.max_dgram_qlen = %d: a receiver more than %d frames behind loses frames "
+                    "(counted by the sender as dropped_tx); raise it with `sysctl -w net.unix.max_dgram_qlen=512`",
+                    qlen, qlen)
 
 
 def unix_can_dir() -> Path:
@@ -120,6 +141,7 @@ class UnixBus(can.BusABC):
         name = str(channel)
         if not _CHANNEL.match(name):
             raise ValueError(f"unix CAN channel {name!r}: use 1-64 letters, digits, '_', '.' or '-'")
+        _check_queue_length()
         self.channel = name
         self.channel_info = f"unix datagram CAN {name}"
         self.fd = fd
