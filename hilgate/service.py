@@ -640,7 +640,12 @@ class GatewayService:
         if rig.telemetry.enabled:
             from hilgate.telemetry import executive_fields, publisher_from_rig
 
-            self.publisher = publisher_from_rig(rig, executive_fields(len(rig.axes)))
+            if self.recorder is not None:  # the samples are the record's rows, as in `hilgate sim`
+                w = self.recorder.writer
+                self.publisher = publisher_from_rig(rig, w.fields, self.recorder.fill_row, row_source=w.last_row,
+                                                    row_dtype=w.dtype)
+            else:
+                self.publisher = publisher_from_rig(rig, executive_fields(len(rig.axes)))
             if self.publisher is not None:
                 hooks.append(self.publisher)
         self.hook = ServiceHook(self.notifier, period_s=self.period_s, n_cycles=task.n_cycles, link=wiring.link,

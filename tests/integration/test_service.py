@@ -96,10 +96,11 @@ class InProcessRig:
     """Gateway (GatewayService) + DriveEmulator + plant on LoopbackBuses in one thread (lockstep)."""
 
     def __init__(self, tag: str, *, notifier: SdNotifier | None = None, out_dir: Path | None = None,
-                 post_cycle: Callable[[int, float], bool] | None = None, **executive: Any) -> None:
+                 post_cycle: Callable[[int, float], bool] | None = None,
+                 extra: dict[str, dict[str, Any]] | None = None, **executive: Any) -> None:
         from hilgate.motion import HybridMotionTask
 
-        self.rig = rig = load_rig(VCAN_RIG, overrides=_overrides(**executive))
+        self.rig = rig = load_rig(VCAN_RIG, overrides={**_overrides(**executive), **(extra or {})})
         desc, kin = load_robot(rig)
         self.task = HybridMotionTask(desc=desc, kin=kin, config=build_task_config(rig), period_s=T,
                                      duration_s=rig.executive.duration_s)
@@ -675,3 +676,36 @@ def test_a_clean_end_releases_the_drives_and_a_fault_leaves_them_to_an_explicit_
             assert third.run() == service.EXIT_OK, third.summary
     finally:
         r.close()
+
+
+def test_the_service_publishes_every_cycle_on_zenoh_as_its_run_record(tmp_path: Path) -> None:
+    """`hilgate run`'s telemetry: a `hilgate record` subscriber (a second Zenoh session, loopback) receives
+    every sample of the service's run; they decode to the service's own run record."""
+    from hilgate.monitor import record
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    result: dict[str, Any] = {}
+
+    def subscriber() -> None:
+        result["rec"] = record(endpoint, "vcan-pa1", tmp_path / "sub", duration_s=120.0, layout_timeout_s=60.0,
+                               listen=True)
+
+    t = threading.Thread(target=subscriber, daemon=True)
+    t.start()
+    time.sleep(1.0)
+    r = InProcessRig("telemetry", out_dir=tmp_path / "gw",
+                     extra={"telemetry": {"enabled": True, "endpoint": endpoint, "listen": False}})
+    try:
+        assert r.service.run() == service.EXIT_OK
+    finally:
+        r.close()
+    t.join(timeout=60.0)
+    assert not t.is_alive(), "the subscriber did not see the end of the stream"
+    rec = result["rec"]
+    gw, sub = load_run(tmp_path / "gw"), load_run(tmp_path / "sub")
+    assert rec.samples == r.service.summary["cycles"] == len(gw.rows) > 0
+    assert rec.gap_cycles == 0 and rec.dropped_at_source == 0
+    for name in ("cycle", "theta", "torque_cmd", "statusword", "p_est"):
+        assert (sub[name] == gw[name]).all(), name
