@@ -8,7 +8,7 @@ with `interface = "unix"` (`--interface unix`), in a socket directory of this te
     first SYNC on (no SYNC-loss EMCY), READY=1 and WATCHDOG=1 from the gateway, exit 0 at the end of the
     trajectory. 500 Hz, not the rig's 2 kHz: a round trip between two processes on these shared virtual
     machines takes 0.2-0.5 ms (tests/bench/bench_two_process.py measures it), more than a 2 kHz period
-    leaves for it; the tracking at 500 Hz is the in-process sim's at 500 Hz, not the rig's.
+    leaves for it; the tracking at 500 Hz (controller C1) is the in-process sim's at 500 Hz, not the rig's.
 """
 
 from __future__ import annotations
@@ -35,8 +35,11 @@ SHORT: dict[str, dict[str, Any]] = {
     "executive": {"duration_s": 0.05, "stop_timeout_s": 0.01},
 }
 RT_RATE_HZ = 500
+# C1 (ct): the seed's Cartesian compensation gains (C3, the rig's default) are set for 2 kHz and saturate the
+# torques at 500 Hz (57 % of the samples in `hilgate sim --set executive.rate_hz=500`); C1 tracks there
 REALTIME: dict[str, dict[str, Any]] = {**UNIX, "executive": {"rate_hz": RT_RATE_HZ, "clock": "realtime",
-                                                             "duration_s": 0.3}}
+                                                             "duration_s": 0.3},
+                                       "controller": {"kind": "ct"}}
 TIMEOUT_S = 300.0  # wall-clock bound of a child's run, never asserted on
 
 
