@@ -117,8 +117,11 @@ class _Lane:
         self.routes: dict[int, Route] = {}
         self.sync_ids: frozenset[int] = frozenset()
         self.sync_seen = 0
-        # the received frames: the in-process bus's own queue (popped here), else recv(0.0) one at a time
-        rx_queue = getattr(bus, "rx_queue", None) if isinstance(bus, LoopbackBus) else None
+        # the received frames: a bus's own deque where it has one (popped here: the in-process LoopbackBus; a
+        # read-ahead bus such as hilgate.service.BufferedBus, whose owner pulls the sockets into it, so that the
+        # emulator handles exactly the frames its owner has seen and counted, never one that arrived since),
+        # else recv(0.0) one at a time
+        rx_queue = getattr(bus, "rx_queue", None)
         self.queue: deque[can.Message] | _PolledQueue = (
             rx_queue if isinstance(rx_queue, deque) else _PolledQueue(bus))
         # one call for the frames of all the drives of this bus that answer a SYNC (None: one send each)

@@ -709,3 +709,27 @@ def test_the_service_publishes_every_cycle_on_zenoh_as_its_run_record(tmp_path: 
     assert rec.gap_cycles == 0 and rec.dropped_at_source == 0
     for name in ("cycle", "theta", "torque_cmd", "statusword", "p_est"):
         assert (sub[name] == gw[name]).all(), name
+
+
+def test_the_drives_handle_only_frames_their_service_has_pulled_and_counted() -> None:
+    """DrivesService's clock decides the drive time from the frames it pulled (SYNCs counted by BufferedBus);
+    a SYNC that reaches the socket after that pull waits for the next loop turn, so no drive handles a SYNC
+    at a time the clock chose without it (in a slow VM: a SYNC-loss EMCY on the buses read late)."""
+    from drives import EmulatedDrive, InertiaLoad, load_template
+    from drives.emulator import DriveEmulator
+
+    inner, gw = LoopbackBus("pulled-only"), LoopbackBus("pulled-only")
+    bus = service.BufferedBus(inner, name="leg")
+    try:
+        drive = EmulatedDrive(1, load_template(), InertiaLoad(1.0), bus.send)
+        emulator = DriveEmulator({"leg": bus}, {"leg": [drive]})
+        emulator.poll(0.0)
+        gw.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+        emulator.poll(0.001)
+        assert drive.counters.sync_rx == 0 and bus.syncs_read == 0  # not pulled yet: not handled
+        assert bus.pull() == 1 and bus.syncs_read == 1
+        emulator.poll(0.002)
+        assert drive.counters.sync_rx == 1
+    finally:
+        for b in (bus, gw):
+            b.shutdown()
