@@ -642,8 +642,7 @@ class GatewayService:
 
             if self.recorder is not None:  # the samples are the record's rows, as in `hilgate sim`
                 w = self.recorder.writer
-                self.publisher = publisher_from_rig(rig, w.fields, self.recorder.fill_row, row_source=w.last_row,
-                                                    row_dtype=w.dtype)
+                self.publisher = publisher_from_rig(rig, w.fields, record=w)
             else:
                 self.publisher = publisher_from_rig(rig, executive_fields(len(rig.axes)))
             if self.publisher is not None:

@@ -276,9 +276,7 @@ class SimRig:
                                             "config_digest": rig.digest()})
         from hilgate.telemetry import publisher_from_rig
 
-        self.telemetry = publisher_from_rig(rig, self.recorder.writer.fields, self.recorder.fill_row,
-                                            row_source=self.recorder.writer.last_row,
-                                            row_dtype=self.recorder.writer.dtype)
+        self.telemetry = publisher_from_rig(rig, self.recorder.writer.fields, record=self.recorder.writer)
         hooks: list[Any] = [self.recorder] + ([self.telemetry] if self.telemetry is not None else [])
         guards = [self.workspace_guard] if self.workspace_guard is not None else []
         self.ex = build_executive(rig, self.task, self.master, hooks, guards=guards)

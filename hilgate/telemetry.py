@@ -113,6 +113,7 @@ if TYPE_CHECKING:
 
     from hilgate.config import Rig, TelemetrySection
     from hilgate.executive import Executive
+    from hilgate.records import RecordWriter
 
 log = logging.getLogger(__name__)
 
@@ -554,7 +555,8 @@ class TelemetryPublisher:
     `fields` is the run record's FieldSpec list; `fill(cols, slot, ex)` writes one sample into
     ``cols[name][slot]`` (RecordWriter's columnar convention); `cycle` and `time_s` columns, when
     present, are written from on_cycle's arguments before `fill`. A fill that raises drops the sample
-    (counted in fill_errors).
+    (counted in fill_errors). With `record` (the RecordWriter of a hook that runs before this one, in the
+    same layout) each sample is instead a byte copy of the row it committed last.
 
     The constructor opens the session from `config` unless `session` is given (then close() leaves
     it open), declares the publishers and queryables and starts the thread. Raises ConfigError (bad
@@ -565,8 +567,7 @@ class TelemetryPublisher:
                  fill: Fill | None = None, *, session: zenoh.Session | None = None, config_digest: str = "",
                  meta: dict[str, Any] | None = None, status_period_s: float = 0.1, idle_status_s: float = 1.0,
                  event_capacity: int = 1024, poll_s: float = 0.002, close_timeout_s: float = 2.0,
-                 block_timeout_s: float = 1.0, row_source: Callable[[], np.ndarray] | None = None,
-                 row_dtype: np.dtype | None = None) -> None:
+                 block_timeout_s: float = 1.0, record: RecordWriter | None = None) -> None:
         import zenoh
 
         self._z = zenoh
@@ -583,20 +584,19 @@ class TelemetryPublisher:
         self._has_cycle = "cycle" in self.layout.names
         self._has_time = "time_s" in self.layout.names
         self._fill: Fill = fill if fill is not None else make_executive_fill(self.layout.names)
-        if row_source is not None:
-            # the sample is a row another hook (the run record) has just written, in the same layout: one
-            # copy of its bytes (`row_source()`, uint8) instead of a second fill; `row_dtype` is that row's
-            # layout, checked here to be byte for byte the samples' one
-            if row_dtype is None or np.dtype(row_dtype) != self.layout.dtype:
-                raise ConfigError(f"telemetry row source layout {row_dtype} differs from the samples' "
+        if record is not None:
+            # the sample is the row the run record's hook has just committed (it runs first), in the same
+            # layout: one copy of its bytes instead of a second fill (checked: byte for byte the same layout)
+            if record.dtype != self.layout.dtype:
+                raise ConfigError(f"telemetry: the run record's layout {record.dtype} differs from the samples' "
                                   f"{self.layout.dtype}")
             ring_bytes = self.ring.rows.view(np.uint8).reshape(self.ring.capacity, self.layout.dtype.itemsize)
+            last_row = record.last_row
 
             def copy_row(cols: dict[str, np.ndarray], slot: int, ex: Executive) -> None:
-                ring_bytes[slot] = row_source()
+                ring_bytes[slot] = last_row()
 
             self._has_cycle = self._has_time = False  # the source row carries them (the same cycle's)
-
             self._fill = copy_row
         self.config_digest = config_digest
         self.status_period_s = status_period_s

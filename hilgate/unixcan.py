@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import itertools
 import logging
 import os
@@ -55,14 +56,9 @@ _classic_unpack = _CLASSIC.unpack
 _monotonic = time.monotonic
 
 
-_QLEN_CHECKED: list[bool] = []
-
-
+@functools.cache
 def _check_queue_length() -> None:
     """Warn once per process when the kernel keeps fewer datagrams per receiver than a few cycles' frames."""
-    if _QLEN_CHECKED:
-        return
-    _QLEN_CHECKED.append(True)
     try:
         qlen = int(Path("/proc/sys/net/unix/max_dgram_qlen").read_text())
     except (OSError, ValueError):
