@@ -28,13 +28,14 @@ import queue
 import sys
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
+from hilgate.canframe import batch_io
 from hilgate.errors import ConfigError
 
 RECORD_FORMAT = "hilgate-run-record"
@@ -239,45 +240,72 @@ CAN_ERR_FLAG = 0x2000_0000  # linux/can.h: the id of an error frame carries this
 CAN_ERR_BUSERROR = 0x0000_0080
 
 
-def _first(item: tuple[float, str]) -> float:
-    return item[0]
+_STAMP = "({:017.6f})".format  # candump's (%010lu.%06lu)
 
 
 class FrameLog:
-    """candump-format log of every frame seen on a set of in-process channels (an extra bus endpoint each)."""
+    """candump-format log of every frame seen on a set of in-process channels (an extra bus endpoint each).
+
+    Per frame, a drain reads the attributes its line depends on, looks up the cached line prefix of its kind
+    (channel, id, flags) and writes its data's hex digits; the time stamp, the costliest part of a line, is
+    formatted once per drain when every frame of it has the same one (a lockstep cycle's), else once per frame;
+    the drain's lines are written with one join and one write."""
 
     def __init__(self, path: str | Path, buses: dict[str, Any]) -> None:
         self._fh = Path(path).open("w", buffering=1 << 16)  # noqa: SIM115 - closed by close()
         self._buses = buses  # the channel name written in the log -> a LoopbackBus endpoint that only listens
         self.frames = 0
-        self._prefixes: dict[tuple[str, int, bool, bool, bool, bool, bool], str] = {}
+        # per channel: its name, the bus's receive_all, the prefixes of its data frames by (id, flags)
+        self._plan: list[tuple[str, Callable[[], list[Any]], dict[tuple[Any, ...], str]]] = [
+            (channel, batch_io(bus).receive_all, {}) for channel, bus in buses.items()]
 
     def drain(self) -> None:
         """Write every frame received since the last call (outside the timed compute), in time order across
         the channels as `candump -L any` logs them (frames of one instant stay in channel order)."""
-        lines: list[tuple[float, str]] = []
+        stamps: list[float] = []
+        lines: list[str] = []  # each frame's line after its time stamp, without the newline
         add = lines.append
-        prefixes = self._prefixes
         channels = 0
-        for channel, bus in self._buses.items():
-            n = len(lines)
-            for msg in bus.drain_messages():
-                key = (channel, msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator,
-                       msg.is_extended_id, msg.is_error_frame)
-                prefix = prefixes.get(key)
-                if prefix is None:
-                    prefix = prefixes[key] = self._prefix(*key)
-                t = msg.timestamp
-                if msg.is_remote_frame:  # candump: 'R', then the DLC when it is not zero
-                    body = f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"
+        for channel, receive_all, prefixes in self._plan:
+            msgs = receive_all()
+            if not msgs:
+                continue
+            channels += 1
+            get = prefixes.get
+            for msg in msgs:
+                prefix = get((msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator,
+                              msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame))
+                if prefix is None:  # a kind of frame not seen yet on this channel, or a remote frame
+                    add(self._new_line(channel, prefixes, msg))
                 else:
-                    body = msg.data.hex().upper()
-                add((t, f"({t:017.6f}){prefix}{body}\n"))  # candump's (%010lu.%06lu)
-            channels += len(lines) > n
-        if channels > 1:
-            lines.sort(key=_first)  # stable
-        self.frames += len(lines)
-        self._fh.write("".join([line for _t, line in lines]))
+                    add(prefix + msg.data.hex().upper())
+            stamps += [msg.timestamp for msg in msgs]
+        n = len(lines)
+        if not n:
+            return
+        self.frames += n
+        first = stamps[0]
+        # one instant (equal, and not zero: 0.0 and -0.0 are equal but written apart): one time stamp text, and
+        # no reordering
+        if first and stamps.count(first) == n:
+            stamp = _STAMP(first)
+            self._fh.write(stamp + ("\n" + stamp).join(lines) + "\n")
+            return
+        text = [_STAMP(t) + line for t, line in zip(stamps, lines, strict=True)]
+        if channels > 1:  # a stable sort by time, as sorting (time, line) pairs by time would make it
+            text = [text[i] for i in sorted(range(n), key=stamps.__getitem__)]
+        self._fh.write("\n".join(text) + "\n")
+
+    def _new_line(self, channel: str, prefixes: dict[tuple[Any, ...], str], msg: Any) -> str:
+        """The line of a frame whose prefix is not cached (after its time stamp): the prefix is cached for a data
+        frame; a remote frame's body is 'R', then its DLC when it is not zero (as candump writes it)."""
+        key = (msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator, msg.is_extended_id,
+               msg.is_error_frame)
+        prefix = self._prefix(channel, *key)
+        if msg.is_remote_frame:
+            return prefix + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R")
+        prefixes[(*key, False)] = prefix
+        return prefix + msg.data.hex().upper()
 
     @staticmethod
     def _prefix(channel: str, can_id: int, fd: bool, brs: bool, esi: bool, extended: bool, error: bool) -> str:

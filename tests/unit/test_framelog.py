@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import random
 import re
 from pathlib import Path
+from typing import Any
 
 import can
+import pytest
 
 from hilgate.records import FrameLog
 from hilgate.transport import LoopbackBus, make_message
@@ -94,3 +97,83 @@ def test_extended_remote_and_error_frames_are_logged_as_such(tmp_path: Path) -> 
     assert [(m.arbitration_id, m.is_extended_id) for m in msgs[:2]] == [(0x1ABCDE01, True), (0x181, True)]
     assert msgs[2].is_remote_frame and msgs[2].dlc == 4 and msgs[3].is_remote_frame and msgs[3].dlc == 0
     assert msgs[4].is_error_frame
+
+
+def _candump_line(t: float, channel: str, msg: can.Message) -> str:
+    """One frame as `candump -L` writes it, spelled out field by field (the reference for the log's fast path)."""
+    seconds = f"{t:017.6f}"
+    if msg.is_error_frame:
+        ident = f"{0x2000_0000 | ((msg.arbitration_id & 0x1FFF_FFFF) or 0x80):08X}"
+    elif msg.is_extended_id:
+        ident = f"{msg.arbitration_id:08X}"
+    else:
+        ident = f"{msg.arbitration_id:03X}"
+    digits = "".join(f"{b:02X}" for b in msg.data)
+    if msg.is_remote_frame:
+        body = "#R" + (f"{msg.dlc:X}" if 0 < msg.dlc <= 8 else "")
+    elif msg.is_fd and not msg.is_error_frame:
+        body = f"##{(1 if msg.bitrate_switch else 0) + (2 if msg.error_state_indicator else 0):X}{digits}"
+    else:
+        body = "#" + digits
+    return f"({seconds}) {channel} {ident}{body}"
+
+
+def _random_frame(rng: random.Random) -> can.Message:
+    kind = rng.randrange(6)
+    if kind == 0:  # the hot path's frames
+        fd = rng.random() < 0.5
+        return make_message(rng.choice([0x080, 0x181, 0x201, 0x77F]), rng.randbytes(rng.choice([0, 1, 4, 8, 12] if fd
+                                                                                             else [0, 1, 4, 8])),
+                            fd=fd, bitrate_switch=rng.random() < 0.7)
+    fd = kind == 1
+    ext = rng.random() < 0.4
+    common: dict[str, Any] = {
+        "arbitration_id": rng.randrange(1 << 29 if ext else 1 << 11), "is_extended_id": ext, "is_fd": fd,
+        "bitrate_switch": fd and rng.random() < 0.5, "error_state_indicator": fd and rng.random() < 0.5}
+    if kind == 2:
+        return can.Message(is_remote_frame=True, dlc=rng.randrange(9), **common)
+    if kind == 3:
+        return can.Message(is_error_frame=True, data=rng.randbytes(rng.randrange(9)), **common)
+    return can.Message(data=rng.randbytes(rng.choice([0, 3, 8, 12, 64] if fd else [0, 3, 8])), **common)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_log_matches_candump_line_by_line_in_time_order(tmp_path: Path, seed: int) -> None:
+    """Every kind of frame (FD flags, extended, remote with and without DLC, error), drains of one instant and of
+    several (out of order within a channel, 0.0 and -0.0, several channels), compared with the lines spelled out
+    field by field and sorted by time the way candump's `any` log is (stable: frames of one instant in channel
+    order, a channel's frames in arrival order)."""
+    rng = random.Random(seed)
+    names = ["leg1", "b", "x-y"][: 1 + seed % 3]
+    txs = {n: LoopbackBus(f"t-ref-{seed}-{n}") for n in names}
+    listeners = {n: LoopbackBus(f"t-ref-{seed}-{n}") for n in names}
+    log = FrameLog(tmp_path / "frames.log", listeners)
+    expected: list[str] = []
+    t = 0.25
+    for _ in range(60):
+        mode = rng.random()
+        drained: list[tuple[float, str]] = []
+        per_channel: dict[str, list[tuple[float, str]]] = {n: [] for n in names}
+        for _ in range(rng.randrange(0, 25)):
+            name = rng.choice(names)
+            msg = _random_frame(rng)
+            stamp = (t if mode < 0.5 else rng.choice([0.0, -0.0, t, 5e-7, 123456.0000005]) if mode < 0.7
+                     else t + rng.random() * 1e-3)
+            txs[name].set_clock(lambda s=stamp: s)  # type: ignore[misc]
+            txs[name].send(msg)
+            per_channel[name].append((stamp, _candump_line(stamp, name, msg)))
+        for name in names:
+            drained += per_channel[name]
+        if sum(1 for lines in per_channel.values() if lines) > 1:
+            drained.sort(key=lambda item: item[0])
+        expected += [line for _t, line in drained]
+        log.drain()
+        t += rng.choice([0.0005, 1.0000001])
+    log.close()
+    for tx in txs.values():
+        tx.shutdown()
+    written = (tmp_path / "frames.log").read_text().splitlines()
+    assert written == expected
+    assert log.frames == len(expected)
+    assert all(CANDUMP_LINE.match(line) for line in written if not line.startswith("(-"))
+    assert len(list(can.LogReader(str(tmp_path / "frames.log")))) == len(expected)
