@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hilgate.compiled import compile_all
 from hilgate.errors import ConfigurationCheckError, SdoAbortedError
 from hilgate.fieldbus.axis_spec import MAX_PDOS, PdoNode
 from hilgate.fieldbus.codec import (
@@ -33,6 +34,7 @@ from hilgate.fieldbus.codec import (
     rpdo_cob_id,
     tpdo_cob_id,
 )
+from hilgate.fieldbus.kernels import gather_fields
 from hilgate.fieldbus.sdo import SdoClient
 from hilgate.fieldbus.waiter import Waiter
 
@@ -295,50 +297,60 @@ class ProcessImage:
         self, key: tuple[int, int], out: np.ndarray, scale: np.ndarray | None = None, *, first: int = 0
     ) -> Callable[[], None]:
         """A callable that writes object `key` of every node mapping it into `out` (times `scale`, per
-        node), leaving other elements untouched. `out` and `scale` have one element per node from node
-        `first` on (nodes outside that range are not gathered)."""
-        parts: list[Callable[[], None]] = []
-        n_out = len(out)
-        for g in sorted({g for g, _, _ in self._tx_fields.get(key, [])}):
-            group = self._tx_groups[g]
-            positions = {p for gg, p, _ in self._tx_fields[key] if gg == g}
-            (p,) = positions  # an object appears at most once in a layout
-            column = group.field(p)
-            nodes = np.asarray(group.axes, dtype=np.intp) - first
-            inside = (nodes >= 0) & (nodes < n_out)
-            if not inside.any():
-                continue
-            if inside.all() and len(nodes) == n_out and np.array_equal(nodes, np.arange(n_out)):
+        node), leaving other elements untouched. `out` (C-contiguous float64, or int64 without `scale`) and
+        `scale` have one element per node from node `first` on (nodes outside that range are not gathered)."""
+        if out.ndim != 1 or not out.flags.c_contiguous:  # else reshape would copy: the gather would write there
+            raise ValueError(f"make_gather: out must be a one-dimensional C-contiguous array (shape {out.shape})")
+        if out.dtype == np.int64:
+            if scale is not None:
+                raise ValueError("make_gather: a scale needs a float64 out")
+            return self.make_gathers([], np.zeros((0, len(out))), int_keys=[key], out_int=out.reshape(1, -1),
+                                     first=first)
+        return self.make_gathers([key], out.reshape(1, -1), None if scale is None else np.reshape(scale, (1, -1)),
+                                 first=first)
 
-                def part_full(c: np.ndarray = column, s: np.ndarray | None = scale) -> None:
-                    if s is None:
-                        np.copyto(out, c, casting="unsafe")
-                    else:
-                        np.multiply(c, s, out=out, casting="unsafe")
+    def make_gathers(
+        self, keys: Sequence[tuple[int, int]], out: np.ndarray, scale: np.ndarray | None = None, *,
+        int_keys: Sequence[tuple[int, int]] = (), out_int: np.ndarray | None = None, first: int = 0,
+    ) -> Callable[[], None]:
+        """One callable for several objects: object keys[k] of every node mapping it into row k of `out` (a
+        C-contiguous 2-D float64 array) times row k of `scale` (default 1), and object int_keys[k] unscaled into
+        row k of `out_int` (int64), one column per node from node `first` on; other elements are left
+        untouched. Each TPDO layout holding any of them is decoded in one compiled call
+        (`hilgate.fieldbus.kernels.gather_fields`). Raises ValueError for an array it cannot fill."""
+        compile_all(("hilgate.fieldbus.kernels",))  # before any cycle
+        n_out = out.shape[1] if out.ndim == 2 else -1
+        if out_int is None:
+            out_int = np.zeros((0, max(n_out, 0)), dtype=np.int64)
+        for arr, dtype, rows in ((out, np.float64, len(keys)), (out_int, np.int64, len(int_keys))):
+            if not (arr.ndim == 2 and arr.flags.c_contiguous and arr.flags.writeable and arr.dtype == dtype
+                    and arr.shape == (rows, n_out)):
+                raise ValueError(f"make_gathers: need writeable C-contiguous 2-D {np.dtype(dtype)} arrays of one "
+                                 f"row per key ({rows}) and {n_out} columns, not {arr.dtype} {arr.shape}")
+        if scale is None:
+            factors = np.ones(out.shape)
+        else:
+            factors = np.array(np.broadcast_to(np.asarray(scale, dtype=np.float64), out.shape), order="C")
+        wanted = [*((row, key) for row, key in enumerate(keys)), *((-1 - row, key) for row, key in enumerate(int_keys))]
+        calls: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []
+        for g, group in enumerate(self._tx_groups):
+            layout = group.layout
+            starts = np.cumsum([0] + [e.bits // 8 for e in layout.entries])
+            # (offset, size, signed, row) per field of this layout that is wanted (an object appears at most
+            # once in a layout)
+            fields = sorted({(int(starts[p]), layout.entries[p].bits // 8, int(layout.signed[p]), row)
+                             for row, key in wanted for gg, p, _ in self._tx_fields.get(key, []) if gg == g})
+            nodes = np.asarray(group.axes, dtype=np.int64) - first
+            nodes[(nodes < 0) | (nodes >= n_out)] = -1
+            if fields and (nodes >= 0).any():
+                calls.append((np.frombuffer(group.buffer, dtype=np.uint8), layout.size, nodes,
+                              np.array(fields, dtype=np.int64).reshape(-1, 4)))
 
-                parts.append(part_full)
-            else:
-                ax = nodes[inside]
-                rows = np.flatnonzero(inside)
-                sub_scale = None if scale is None else scale[ax]
-                every = bool(inside.all())
+        def gather() -> None:
+            for buffer, size, nodes, table in calls:
+                gather_fields(buffer, size, nodes, table, factors, out, out_int)
 
-                def part(
-                    c: np.ndarray = column, ax: np.ndarray = ax, s: np.ndarray | None = sub_scale,
-                    rows: np.ndarray = rows, every: bool = every,
-                ) -> None:
-                    v = c if every else c[rows]
-                    out[ax] = v if s is None else v * s
-
-                parts.append(part)
-        if len(parts) == 1:
-            return parts[0]
-
-        def gather_all() -> None:
-            for part_ in parts:
-                part_()
-
-        return gather_all
+        return gather
 
     def tx_values(self, key: tuple[int, int]) -> np.ndarray:
         """Raw integer values of a TPDO object per axis (0 for axes not mapping it). Not for the hot path."""

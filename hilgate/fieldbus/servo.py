@@ -70,9 +70,9 @@ class ServoAxes:
         n = self.n = len(self.axes)
         self.counters = counters
         self._event = event
-        self.position_rad = np.full(n, np.nan)
-        self.velocity_rad_s = np.full(n, np.nan)
-        self.torque_actual_nm = np.full(n, np.nan)
+        # the TPDO values in SI units: rows of one array, decoded in one call per TPDO layout (`update`)
+        self._si = np.full((3, n), np.nan)
+        self.position_rad, self.velocity_rad_s, self.torque_actual_nm = self._si
         self.statusword = np.zeros(n, dtype=np.int64)
         self.state: list[State402] = [State402.UNKNOWN] * n
         self.torque_permille = np.zeros(n, dtype=np.int64)  # last value set, before enable gating
@@ -82,12 +82,10 @@ class ServoAxes:
         self.image = image
         scale_rad = np.array([_TWO_PI / a.counts_per_turn for a in self.axes])
         scale_nm = np.array([a.rated_torque_mnm * 1e-6 for a in self.axes])  # per mille of mN.m -> N.m
-        self._gathers: list[Callable[[], None]] = [
-            image.make_gather((0x6041, 0), self.statusword),
-            image.make_gather((0x6064, 0), self.position_rad, scale_rad),
-            image.make_gather((0x606C, 0), self.velocity_rad_s, scale_rad),
-            image.make_gather((0x6077, 0), self.torque_actual_nm, scale_nm),
-        ]
+        # statusword, position, velocity, torque: one compiled decoding per TPDO layout
+        self._gather = image.make_gathers([(0x6064, 0), (0x606C, 0), (0x6077, 0)], self._si,
+                                          np.stack([scale_rad, scale_rad, scale_nm]), int_keys=[(0x6041, 0)],
+                                          out_int=self.statusword.reshape(1, -1))
         # the constants of the compiled torque conversion (hilgate.fieldbus.kernels.torque_permille)
         self._permille_per_nm = np.array([1e6 / a.rated_torque_mnm for a in self.axes])
         self._max_permille = np.array([float(a.max_torque_permille) for a in self.axes])
@@ -158,8 +156,7 @@ class ServoAxes:
     def update(self, now_s: float) -> None:
         """The outputs from the process image (after a TPDO was stored); CiA-402 states where the
         statusword changed."""
-        for gather in self._gathers:
-            gather()
+        self._gather()
         words = self.statusword.tolist()
         prev = self._prev_statusword
         if words != prev:

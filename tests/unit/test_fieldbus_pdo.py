@@ -252,3 +252,58 @@ def test_scatter_clips_numpy_values_to_the_field() -> None:
         struct.pack("<Hh", 0x0F, 32767),
         struct.pack("<Hh", 0x06, -32768),
     ]
+
+
+WIDE_POOL = [  # every width, signed and unsigned, 64-bit values beyond 2**63 among them
+    PdoEntry(0x2100, 1, 8, signed=True), PdoEntry(0x2100, 2, 8, signed=False), PdoEntry(0x2100, 3, 16, signed=True),
+    PdoEntry(0x2100, 4, 16, signed=False), PdoEntry(0x2100, 5, 32, signed=True),
+    PdoEntry(0x2100, 6, 32, signed=False), PdoEntry(0x2100, 7, 64, signed=True),
+    PdoEntry(0x2100, 8, 64, signed=False)]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(maps(WIDE_POOL), min_size=1, max_size=6), st.integers(0, 3), st.data())
+def test_compiled_gathers_match_the_struct_codec(tx_maps, first: int, data: st.DataObject) -> None:
+    """make_gather / make_gathers (the compiled decoder) against the codec's struct unpacking of the same bytes:
+    unscaled integers exactly; scaled floats as float(value) * scale, bit for bit (one rounding of a 64-bit
+    value); nodes before `first` and objects a node does not map left untouched."""
+    axes = [axis_spec(f"a{i}", i + 1, "b", tpdos=tx) for i, tx in enumerate(tx_maps)]
+    image = ProcessImage(axes)
+    n = len(axes)
+    first = min(first, n - 1)
+    raw: dict[tuple[int, int], dict[int, int]] = {}
+    for i, slot in enumerate(image.tpdo_slots):
+        tpdo = slot.layout.pack([data.draw(st.one_of(st.sampled_from([lo, hi, 0, hi // 2 + 1]), st.integers(lo, hi)))
+                                 for lo, hi in zip(slot.layout.lo, slot.layout.hi, strict=True)])
+        assert image.store_tpdo(i, tpdo)
+        for e, v in zip(slot.layout.entries, slot.layout.unpack(tpdo), strict=True):
+            raw.setdefault((e.index, e.subindex), {})[slot.axis] = v
+    keys = [(e.index, e.subindex) for e in WIDE_POOL]
+    scale = np.array([[data.draw(st.sampled_from([1.0, -2.5e-3, 2 * np.pi / 16384, 1e-9])) for _ in range(n - first)]
+                      for _ in keys])
+    out = np.full((len(keys), n - first), -7.0)
+    ints = np.full((len(keys), n - first), -7, dtype=np.int64)
+    image.make_gathers(keys, out, scale, int_keys=keys, out_int=ints, first=first)()  # both kinds in one call
+    for k, key in enumerate(keys):
+        single = np.full(n - first, -7.0)
+        image.make_gather(key, single, scale[k], first=first)()
+        single_int = np.full(n - first, -7, dtype=np.int64)
+        image.make_gather(key, single_int, first=first)()
+        assert single_int.tolist() == ints[k].tolist()
+        for a in range(first, n):
+            value = raw.get(key, {}).get(a)
+            want = -7.0 if value is None else float(value) * scale[k, a - first]
+            assert out[k, a - first] == want and single[a - first] == want
+            assert ints[k, a - first] == (-7 if value is None else (value + (1 << 63)) % (1 << 64) - (1 << 63))
+
+
+def test_gathers_refuse_outputs_they_cannot_fill() -> None:
+    image = ProcessImage([axis_spec("a", 1, "b", fd=True)], fd_buses={"b"})
+    with pytest.raises(ValueError, match="float64 arrays"):
+        image.make_gather((0x6064, 0), np.zeros(1, dtype=np.float32))
+    with pytest.raises(ValueError, match="a scale needs a float64"):
+        image.make_gather((0x6064, 0), np.zeros(1, dtype=np.int64), np.ones(1))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        image.make_gather((0x6064, 0), np.zeros(4)[::2])
+    with pytest.raises(ValueError, match="one row per key"):
+        image.make_gathers([(0x6064, 0), (0x606C, 0)], np.zeros((1, 1)))
