@@ -7,10 +7,11 @@ writes (`ConfigurationCheckError` naming node and object on a mismatch). Blockin
 `ProcessImage` holds every axis's PDO data in a few flat byte buffers, one per distinct layout, each
 seen by numpy as a structured array compiled from the codec's `PdoLayout` (same fields, same
 little-endian format). Receiving a TPDO is one length check and one memory copy; encoding an RPDO
-is one slice; per-axis columns are numpy views, so turning counts into SI units is one vector
-operation per signal for all axes (a measured choice: cheaper than unpacking each frame with its
-`struct.Struct` and storing every field; tests check both give the same bytes). Hot-path methods
-never raise. `tx_span` and `rx_field_locations` expose where the bytes live, for a caller that inlines
+is one slice. The RPDO fields are written through numpy column views of their buffers (`make_scatter`);
+the TPDO fields are decoded into per-node values (counts to SI units included) by one compiled call per
+layout for every field wanted (`make_gathers`, `hilgate.fieldbus.kernels.gather_fields`: measured cheaper
+than a numpy operation per signal on the buffers' unaligned fields, and than unpacking each frame with its
+`struct.Struct`; tests check it against the codec's unpacking). Hot-path methods never raise. `tx_span` and `rx_field_locations` expose where the bytes live, for a caller that inlines
 the copy (`Master.collect`) or packs fields itself (`Master.send_rpdos`).
 """
 
@@ -201,7 +202,7 @@ class ProcessImage:
 
     Inputs: `axes` (the nodes: their PDO maps, node ids, buses), `fd_buses`. Hot path (inside the cycle, never
     raises): `store_tpdo(slot, data)` (receive), `encode(slot)` / `encode_all()` (transmit), the
-    callables made by `make_gather` / `make_scatter` (numpy columns in and out). Lookup of a received
+    callables made by `make_gather(s)` / `make_scatter` (per-node arrays in and out). Lookup of a received
     COB-ID: `tpdo_routes[bus][cob_id] -> slot index`.
     """
 
