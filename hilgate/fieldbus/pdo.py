@@ -10,9 +10,9 @@ little-endian format). Receiving a TPDO is one length check and one memory copy;
 is one slice. The RPDO fields are written through numpy column views of their buffers (`make_scatter`);
 the TPDO fields are decoded into per-node values (counts to SI units included) by one compiled call per
 layout for every field wanted (`make_gathers`, `hilgate.fieldbus.kernels.gather_fields`: measured cheaper
-than a numpy operation per signal on the buffers' unaligned fields, and than unpacking each frame with its
-`struct.Struct`; tests check it against the codec's unpacking). Hot-path methods never raise. `tx_span` and `rx_field_locations` expose where the bytes live, for a caller that inlines
-the copy (`Master.collect`) or packs fields itself (`Master.send_rpdos`).
+than one numpy operation per signal on the buffers' unaligned fields; tests check it against the codec's
+`struct` unpacking). Hot-path methods never raise. `tx_span` and `rx_field_locations` expose where the bytes
+live, for a caller that inlines the copy (`Master.collect`) or packs fields itself (`Master.send_rpdos`).
 """
 
 from __future__ import annotations
