@@ -85,7 +85,10 @@ def test_after_compile_all_an_unregistered_type_raises_instead_of_compiling() ->
     with pytest.raises(TypeError):
         fieldbus_kernels.torque_permille(np.ones(3, dtype=np.float32), k, k, np.zeros(3, dtype=np.int64),
                                          np.zeros(3, dtype=bool), np.zeros(3, dtype=bool))
-    assert compiled.compile_all(("hilgate.fieldbus.kernels",)).signatures == 1  # idempotent
+    registered = sum(len(k.signatures) for k in compiled.REGISTRY if k.name.startswith("hilgate.fieldbus.kernels."))
+    before = compiled.compilations()
+    assert compiled.compile_all(("hilgate.fieldbus.kernels",)).signatures == registered  # idempotent:
+    assert compiled.compilations() == before  # nothing compiled again
 
 
 def test_no_usable_temporary_directory_does_not_hide_systemds_cache_directory(tmp_path: Path,
