@@ -106,16 +106,17 @@ class Kernel:
 
     name: str
     dispatcher: Any
-    signatures: tuple[str, ...]
+    signatures: tuple[Any, ...]  # numba signature strings, or Signatures made of numba types
 
 
 REGISTRY: list[Kernel] = []
 
 
-def kernel(*signatures: str) -> Callable[[Callable[..., Any]], Any]:
+def kernel(*signatures: Any) -> Callable[[Callable[..., Any]], Any]:
     """Decorator: a nopython kernel, cached on disk, registered with the signatures it is called with (each a
-    numba signature string; `compile_all` compiles them, so nothing compiles inside a cycle). Without
-    signatures the kernel is a helper that other kernels inline; it is compiled with them."""
+    numba signature string, or a Signature of numba types where a string cannot say it, e.g. a read-only
+    array; `compile_all` compiles them, so nothing compiles inside a cycle). Without signatures the kernel is
+    a helper that other kernels inline; it is compiled with them."""
 
     def wrap(fn: Callable[..., Any]) -> Any:
         disp = numba.njit(cache=_CACHE, error_model="numpy")(fn)

@@ -15,7 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from hilgate import compiled
 from hilgate.executive import Executive, Fault, Phase
+from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, RowScratch, field_offsets, pack_bus
 from hilgate.records import EventLog, FieldSpec, FrameLog, RecordWriter
 
 
@@ -41,10 +43,25 @@ class RunRecorder:
         # the "phase" column is an index into phase_codes
         self.writer = RecordWriter(out, fields, header={"phase_codes": [p.value for p in Phase], **header})
         self.task = task
-        self._extra_fill = extra_fill
+        # extra_fill fills the extra columns only: with none there is nothing to call
+        self._extra_fill = extra_fill if extra_fields else None
         self.frame_log = frame_log
         self.faults: list[Fault] = []
         self._phase_code = {p: i for i, p in enumerate(Phase)}
+        # The compiled row fill (the same bytes as fill_row): the fieldbus columns in one call, the task's in
+        # one more when it has a `record_packer`. A source of a type the kernels were not compiled for (a
+        # TypeError from the dispatcher) turns it off for the rest of the run (`fast_fill` False, counted).
+        compiled.compile_all(("hilgate.record_kernels",))
+        dtype = self.writer.dtype
+        self._bus_off = field_offsets(dtype, BUS_FIELDS, BUS_KINDS)
+        scratch = RowScratch()
+        self._sf, self._si = scratch.f8, scratch.i8
+        packer = getattr(task, "record_packer", None)
+        self._task_pack: Callable[[np.ndarray, int], None] | None = packer(dtype) if packer is not None else None
+        self.fast_fill = True
+        self.fast_fill_fallbacks = 0
+        self._phase: Phase | None = None
+        self._phase_i = 0
         events_path = Path(out) / "events.jsonl"
         events_path.unlink(missing_ok=True)  # one file per run (EventLog appends)
         self._events = EventLog(events_path)  # each event one whole line, one write() on an O_APPEND file
@@ -63,8 +80,35 @@ class RunRecorder:
         if len(ex.events) != self._events_seen:
             self._write_events(ex.events)
         w = self.writer
-        self.fill_row(w.cols, w.i, ex)
+        if self.fast_fill:
+            try:
+                self.pack_row(w.row_bytes, w.i, ex)
+            except TypeError:  # a source array of another dtype or layout: the field-by-field fill from now on
+                self.fast_fill = False
+                self.fast_fill_fallbacks += 1
+                self.fill_row(w.cols, w.i, ex)
+        else:
+            self.fill_row(w.cols, w.i, ex)
         w.commit()
+
+    def pack_row(self, rows: np.ndarray, i: int, ex: Executive) -> None:
+        """`fill_row` compiled: row i of a batch's bytes (`rows`, one row a line), the same bytes."""
+        m = ex.master
+        phase = ex.phase
+        if phase is not self._phase:
+            self._phase = phase
+            self._phase_i = self._phase_code[phase]
+        stats = ex.stats
+        n = stats.n - 1
+        pack_bus(rows, i, self._bus_off, self._sf, self._si, ex.k, ex.last_now_s, self._phase_i, ex.k_motion,
+                 stats.compute_ns[n] if n >= 0 else 0, m.position_rad, m.velocity_rad_s, ex.torque_command,
+                 m.torque_actual_nm, m.statusword)
+        if self._task_pack is not None:
+            self._task_pack(rows, i)
+        else:
+            self.task.fill_record(self.writer.cols, i)
+        if self._extra_fill is not None:
+            self._extra_fill(self.writer.cols, i)
 
     def on_idle(self) -> None:
         """Between cycles (the loop's idle time): encode the frames seen since the last call into the frame log."""

@@ -57,7 +57,8 @@ class RecordWriter:
     behind), so the caller never writes, flushes or allocates. The writer thread writes each batch whole, with
     one unbuffered write (the GIL is released while it runs), so a run killed with SIGKILL loses the open
     batch and, in the millisecond after a batch closed, that batch; every row before is on disk.
-    `background=False` writes in `flush` instead. `last_row()` is the row committed last (until the next fill
+    `background=False` writes in `flush` instead. `row_bytes` is the open batch's bytes (one row a line: a
+    compiled fill writes row `i` there instead of by field). `last_row()` is the row committed last (until the next fill
     overwrites it), e.g. for a telemetry sample of the same layout. `close()` writes what is left and joins
     the thread; `rows_written` is final then."""
 
@@ -101,6 +102,7 @@ class RecordWriter:
         self.rows = batch.rows
         self.cols: dict[str, np.ndarray] = batch.cols
         self._row_bytes = batch.row_bytes
+        self.row_bytes = batch.row_bytes  # the open batch's bytes, one row a line (for compiled row fills)
 
     def commit(self) -> None:
         self._last = self.i

@@ -8,6 +8,7 @@ the cycle: a failure is a TaskStatus the executive turns into a quick stop. It k
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +28,7 @@ from hilgate.machines.hybrid.controllers import (
     load_controller_config,
 )
 from hilgate.machines.hybrid.description import HybridDescription, Pose
+from hilgate.machines.hybrid.record_pack import TASK_FIELDS, TASK_KINDS, pack_task
 from hilgate.machines.hybrid.trajectory import (
     JointTrajectory,
     TrajectoryConfig,
@@ -35,9 +37,11 @@ from hilgate.machines.hybrid.trajectory import (
     move_to_start,
 )
 from hilgate.machines.start_plan import StartPlan
+from hilgate.record_kernels import RowScratch, field_offsets
 from hilgate.records import FieldSpec
 
-KERNEL_MODULES = ("hilgate.machines.hybrid.kernels", "hilgate.machines.hybrid.control_kernels")
+KERNEL_MODULES = ("hilgate.machines.hybrid.kernels", "hilgate.machines.hybrid.control_kernels",
+                  "hilgate.machines.hybrid.record_pack")
 _first_outside = K.first_outside
 _F64 = np.dtype(np.float64)
 _OK = TaskStatus()  # the status of every good cycle (the executive only reads it)
@@ -177,6 +181,26 @@ class HybridMotionTask(ReferenceTask):
         cols["saturated"][i] = self.saturated
         cols["fk_ns"][i] = self.timings_ns["fk"]
         cols["control_ns"][i] = self.timings_ns["control"]
+
+    def record_packer(self, dtype: np.dtype) -> Callable[[np.ndarray, int], None]:
+        """The compiled `fill_record`: `pack(row_bytes, i)` writes this task's columns into row i of a batch of
+        record `dtype` (its bytes, one row a line), the same bytes as `fill_record`. Raises ValueError when the
+        dtype lacks a column of `record_fields` or has it of another type."""
+        off = field_offsets(dtype, TASK_FIELDS, TASK_KINDS)
+        scratch = RowScratch()
+        sf, si = scratch.f8, scratch.i8
+        fallback = self._guess  # passed (and not read) when there is no estimate
+        timings = self.timings_ns
+
+        def pack(rows: np.ndarray, i: int) -> None:
+            ref = self.reference
+            pe = self.pose_est
+            have = pe is not None
+            q = pe if pe is not None else fallback
+            pack_task(rows, i, off, sf, si, self.k_ref, self.ramp_cycles, ref.theta, ref.p, ref.Q, ref.r, have,
+                      q.p, q.Q, q.r, self.fk_iterations, self.saturated, timings["fk"], timings["control"])
+
+        return pack
 
     def trajectory_summary(self) -> dict[str, Any]:
         s = self.test.summary()

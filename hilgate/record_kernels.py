@@ -1,0 +1,162 @@
+"""Records layer, compiled: copy one cycle's values into a record row with one call instead of a numpy setitem per
+field. A row is the bytes of one row of the record's packed structured dtype (a batch's `row_bytes[i]`); every
+value is written at its field's byte offset in the dtype's own byte order and width, so the row's bytes are those
+a field-by-field fill would give (checked against it in tests/unit/test_record_kernels.py). The kernels take
+their sources as arguments each call (no array is kept between calls) and allocate nothing: scalars pass through
+a caller's one-element scratch arrays (`RowScratch`) to get their bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numba import types as nt
+
+from hilgate.compiled import kernel
+
+# The record's dtypes are little-endian (numpy's native order on every supported platform); a big-endian host
+# would need byte swaps here, so it is refused where the offsets are made.
+_LITTLE = np.little_endian
+
+
+class RowScratch:
+    """The one-element arrays the kernels put a scalar through to read its bytes (one set per caller)."""
+
+    def __init__(self) -> None:
+        self.f8 = np.zeros(1, dtype=np.float64)
+        self.i8 = np.zeros(1, dtype=np.int64)
+
+
+def field_offsets(dtype: np.dtype, names: Sequence[str], kinds: Sequence[str]) -> np.ndarray:
+    """The byte offsets of fields `names` in a record dtype, each checked to be of the numpy kind given
+    ("f8", "i8", "i2", "u1", "u2"); raises ValueError naming a missing field or a dtype that differs."""
+    if not _LITTLE:
+        raise ValueError("record rows are packed little-endian: this host is big-endian")
+    out = np.zeros(len(names), dtype=np.int64)
+    fields: Mapping[str, Any] = dtype.fields or {}
+    for j, (name, kind) in enumerate(zip(names, kinds, strict=True)):
+        if name not in fields:
+            raise ValueError(f"record dtype has no field {name!r}")
+        ft, off = fields[name][0], fields[name][1]
+        base = ft.base if ft.subdtype is not None else ft
+        if base != np.dtype(kind):
+            raise ValueError(f"record field {name!r} is {base.str}, the packer writes {kind}")
+        out[j] = off
+    return out
+
+
+@kernel()
+def put_f8(row, o, v, sf):  # type: ignore[no-untyped-def]
+    sf[0] = v
+    b = sf.view(np.uint8)
+    for j in range(8):
+        row[o + j] = b[j]
+
+
+@kernel()
+def put_int(row, o, v, nbytes, si):  # type: ignore[no-untyped-def]
+    """The low `nbytes` bytes of v (two's complement), as numpy's cast to a narrower integer keeps them."""
+    si[0] = v
+    b = si.view(np.uint8)
+    for j in range(nbytes):
+        row[o + j] = b[j]
+
+
+@kernel()
+def put_f8s(row, o, src, sf):  # type: ignore[no-untyped-def]
+    b = sf.view(np.uint8)
+    for k in range(src.size):
+        sf[0] = src[k]
+        ok = o + 8 * k
+        for j in range(8):
+            row[ok + j] = b[j]
+
+
+@kernel()
+def put_ints(row, o, src, nbytes, si):  # type: ignore[no-untyped-def]
+    b = si.view(np.uint8)
+    for k in range(src.size):
+        si[0] = src[k]
+        ok = o + nbytes * k
+        for j in range(nbytes):
+            row[ok + j] = b[j]
+
+
+@kernel()
+def put_f8_rows(row, o, src2d, k, sf):  # type: ignore[no-untyped-def]
+    """Row k of a 2-D float64 array (n, m)."""
+    b = sf.view(np.uint8)
+    for c in range(src2d.shape[1]):
+        sf[0] = src2d[k, c]
+        oc = o + 8 * c
+        for j in range(8):
+            row[oc + j] = b[j]
+
+
+@kernel()
+def put_f8_mats(row, o, src3d, k, sf):  # type: ignore[no-untyped-def]
+    """Matrix k of a 3-D float64 array (n, a, b), row-major."""
+    b = sf.view(np.uint8)
+    m = src3d.shape[2]
+    for r in range(src3d.shape[1]):
+        for c in range(m):
+            sf[0] = src3d[k, r, c]
+            oc = o + 8 * (r * m + c)
+            for j in range(8):
+                row[oc + j] = b[j]
+
+
+@kernel()
+def put_f8_mat(row, o, src2d, sf):  # type: ignore[no-untyped-def]
+    """A 2-D float64 array, row-major."""
+    b = sf.view(np.uint8)
+    m = src2d.shape[1]
+    for r in range(src2d.shape[0]):
+        for c in range(m):
+            sf[0] = src2d[r, c]
+            oc = o + 8 * (r * m + c)
+            for j in range(8):
+                row[oc + j] = b[j]
+
+
+# The fieldbus columns every record starts with: cycle i8, time_s f8, phase u1, k_motion i8, theta, dtheta,
+# torque_cmd, torque_actual f8 (n), statusword u2 (n), compute_ns i8.
+BUS_FIELDS = ("cycle", "time_s", "phase", "k_motion", "theta", "dtheta", "torque_cmd", "torque_actual", "statusword",
+              "compute_ns")
+BUS_KINDS = ("i8", "f8", "u1", "i8", "f8", "f8", "f8", "f8", "u2", "i8")
+
+
+
+def source(dtype: Any, ndim: int) -> Any:
+    """The numba type of a source argument: any layout, read-only (a writeable array converts to it, so one
+    signature takes both)."""
+    return nt.Array(dtype, ndim, "A", readonly=True)
+
+
+ROW_ARGS = (nt.Array(nt.uint8, 2, "C"), nt.int64, nt.Array(nt.int64, 1, "C"), nt.Array(nt.float64, 1, "C"),
+            nt.Array(nt.int64, 1, "C"))  # rows, i, offsets, scratch f8, scratch i8
+_F1 = source(nt.float64, 1)
+
+
+@kernel(*(nt.void(*ROW_ARGS, nt.int64, nt.float64, nt.int64, nt.int64, nt.int64, _F1, _F1, _F1, _F1,
+                  source(sw, 1)) for sw in (nt.int64, nt.uint16)))
+def pack_bus(rows, i, off, sf, si, cycle, time_s, phase, k_motion, compute_ns, theta, dtheta, torque_cmd,  # type: ignore[no-untyped-def]
+             torque_actual, statusword):
+    """Row i of a batch (`rows`: its bytes, one row a line): the fieldbus columns at offsets `off` (BUS_FIELDS)."""
+    row = rows[i]
+    put_int(row, off[0], cycle, 8, si)
+    put_f8(row, off[1], time_s, sf)
+    put_int(row, off[2], phase, 1, si)
+    put_int(row, off[3], k_motion, 8, si)
+    put_f8s(row, off[4], theta, sf)
+    put_f8s(row, off[5], dtheta, sf)
+    put_f8s(row, off[6], torque_cmd, sf)
+    put_f8s(row, off[7], torque_actual, sf)
+    put_ints(row, off[8], statusword, 2, si)
+    put_int(row, off[9], compute_ns, 8, si)
+
+
+__all__ = ["BUS_FIELDS", "BUS_KINDS", "ROW_ARGS", "RowScratch", "field_offsets", "pack_bus", "put_f8", "put_f8_mat",
+           "put_f8_mats", "put_f8_rows", "put_f8s", "put_int", "put_ints", "source"]
