@@ -3,7 +3,7 @@ field. A row is the bytes of one row of the record's packed structured dtype (a 
 value is written at its field's byte offset in the dtype's own byte order and width, so the row's bytes are those
 a field-by-field fill would give (checked against it in tests/unit/test_record_kernels.py). The kernels take
 their sources as arguments each call (no array is kept between calls) and allocate nothing: scalars pass through
-a caller's one-element scratch arrays (`RowScratch`) to get their bytes.
+the scratch slots of the caller's plan (`row_plan`) to get their bytes.
 """
 
 from __future__ import annotations
@@ -21,20 +21,14 @@ from hilgate.compiled import kernel
 _LITTLE = np.little_endian
 
 
-class RowScratch:
-    """The one-element arrays the kernels put a scalar through to read its bytes (one set per caller)."""
-
-    def __init__(self) -> None:
-        self.f8 = np.zeros(1, dtype=np.float64)
-        self.i8 = np.zeros(1, dtype=np.int64)
-
-
-def field_offsets(dtype: np.dtype, names: Sequence[str], kinds: Sequence[str]) -> np.ndarray:
-    """The byte offsets of fields `names` in a record dtype, each checked to be of the numpy kind given
-    ("f8", "i8", "i2", "u1", "u2"); raises ValueError naming a missing field or a dtype that differs."""
+def row_plan(dtype: np.dtype, names: Sequence[str], kinds: Sequence[str]) -> np.ndarray:
+    """What a packing kernel takes besides its sources: the byte offsets of fields `names` in a record dtype,
+    each checked to be of the numpy kind given ("f8", "i8", "i2", "u1", "u2"), then two scratch slots the kernel
+    puts a scalar through to read its bytes (an int64, a float64's bits): one plan per caller. Raises ValueError
+    naming a missing field or a dtype that differs."""
     if not _LITTLE:
         raise ValueError("record rows are packed little-endian: this host is big-endian")
-    out = np.zeros(len(names), dtype=np.int64)
+    out = np.zeros(len(names) + 2, dtype=np.int64)
     fields: Mapping[str, Any] = dtype.fields or {}
     for j, (name, kind) in enumerate(zip(names, kinds, strict=True)):
         if name not in fields:
@@ -45,6 +39,13 @@ def field_offsets(dtype: np.dtype, names: Sequence[str], kinds: Sequence[str]) -
             raise ValueError(f"record field {name!r} is {base.str}, the packer writes {kind}")
         out[j] = off
     return out
+
+
+@kernel()
+def scratch(plan):  # type: ignore[no-untyped-def]
+    """The plan's scratch slots: (int64[1], float64[1]) views of its last two elements."""
+    n = plan.size
+    return plan[n - 2:n - 1], plan[n - 1:n].view(np.float64)
 
 
 @kernel()
@@ -129,23 +130,27 @@ BUS_KINDS = ("i8", "f8", "u1", "i8", "f8", "f8", "f8", "f8", "u2", "i8")
 
 
 
-def source(dtype: Any, ndim: int) -> Any:
-    """The numba type of a source argument: any layout, read-only (a writeable array converts to it, so one
-    signature takes both)."""
-    return nt.Array(dtype, ndim, "A", readonly=True)
+def source(dtype: Any, ndim: int, layout: str = "A", *, readonly: bool = True) -> Any:
+    """The numba type of a source argument. A kernel is registered first with the types its sources have in a run
+    (an exact match is the dispatcher's fast path), then with read-only any-layout ones, which every array of
+    that dtype and rank converts to (slower to dispatch: the conversion is resolved per call)."""
+    return nt.Array(dtype, ndim, layout, readonly=readonly)
 
 
-ROW_ARGS = (nt.Array(nt.uint8, 2, "C"), nt.int64, nt.Array(nt.int64, 1, "C"), nt.Array(nt.float64, 1, "C"),
-            nt.Array(nt.int64, 1, "C"))  # rows, i, offsets, scratch f8, scratch i8
-_F1 = source(nt.float64, 1)
+ROW_ARGS = (nt.Array(nt.uint8, 2, "C"), nt.int64, nt.Array(nt.int64, 1, "C"))  # row bytes, i, plan
+_C1 = source(nt.float64, 1, "C", readonly=False)
+_A1 = source(nt.float64, 1)
+_SCALARS = (nt.int64, nt.float64, nt.int64, nt.int64, nt.int64)
 
 
-@kernel(*(nt.void(*ROW_ARGS, nt.int64, nt.float64, nt.int64, nt.int64, nt.int64, _F1, _F1, _F1, _F1,
-                  source(sw, 1)) for sw in (nt.int64, nt.uint16)))
-def pack_bus(rows, i, off, sf, si, cycle, time_s, phase, k_motion, compute_ns, theta, dtheta, torque_cmd,  # type: ignore[no-untyped-def]
+@kernel(nt.void(*ROW_ARGS, *_SCALARS, _C1, _C1, _C1, _C1, source(nt.int64, 1, "C", readonly=False)),
+        *(nt.void(*ROW_ARGS, *_SCALARS, _A1, _A1, _A1, _A1, source(sw, 1)) for sw in (nt.int64, nt.uint16)))
+def pack_bus(rows, i, off, cycle, time_s, phase, k_motion, compute_ns, theta, dtheta, torque_cmd,  # type: ignore[no-untyped-def]
              torque_actual, statusword):
-    """Row i of a batch (`rows`: its bytes, one row a line): the fieldbus columns at offsets `off` (BUS_FIELDS)."""
+    """Row i of a batch (`rows`: its bytes, one row a line): the fieldbus columns (BUS_FIELDS) at the offsets
+    of plan `off` (`row_plan`)."""
     row = rows[i]
+    si, sf = scratch(off)
     put_int(row, off[0], cycle, 8, si)
     put_f8(row, off[1], time_s, sf)
     put_int(row, off[2], phase, 1, si)
@@ -158,5 +163,5 @@ def pack_bus(rows, i, off, sf, si, cycle, time_s, phase, k_motion, compute_ns, t
     put_int(row, off[9], compute_ns, 8, si)
 
 
-__all__ = ["BUS_FIELDS", "BUS_KINDS", "ROW_ARGS", "RowScratch", "field_offsets", "pack_bus", "put_f8", "put_f8_mat",
+__all__ = ["BUS_FIELDS", "BUS_KINDS", "ROW_ARGS", "row_plan", "scratch", "pack_bus", "put_f8", "put_f8_mat",
            "put_f8_mats", "put_f8_rows", "put_f8s", "put_int", "put_ints", "source"]

@@ -17,7 +17,7 @@ import numpy as np
 
 from hilgate import compiled
 from hilgate.executive import Executive, Fault, Phase
-from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, RowScratch, field_offsets, pack_bus
+from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, pack_bus, row_plan
 from hilgate.records import EventLog, FieldSpec, FrameLog, RecordWriter
 
 
@@ -53,9 +53,7 @@ class RunRecorder:
         # TypeError from the dispatcher) turns it off for the rest of the run (`fast_fill` False, counted).
         compiled.compile_all(("hilgate.record_kernels",))
         dtype = self.writer.dtype
-        self._bus_off = field_offsets(dtype, BUS_FIELDS, BUS_KINDS)
-        scratch = RowScratch()
-        self._sf, self._si = scratch.f8, scratch.i8
+        self._bus_off = row_plan(dtype, BUS_FIELDS, BUS_KINDS)
         packer = getattr(task, "record_packer", None)
         self._task_pack: Callable[[np.ndarray, int], None] | None = packer(dtype) if packer is not None else None
         self.fast_fill = True
@@ -100,7 +98,7 @@ class RunRecorder:
             self._phase_i = self._phase_code[phase]
         stats = ex.stats
         n = stats.n - 1
-        pack_bus(rows, i, self._bus_off, self._sf, self._si, ex.k, ex.last_now_s, self._phase_i, ex.k_motion,
+        pack_bus(rows, i, self._bus_off, ex.k, ex.last_now_s, self._phase_i, ex.k_motion,
                  stats.compute_ns[n] if n >= 0 else 0, m.position_rad, m.velocity_rad_s, ex.torque_command,
                  m.torque_actual_nm, m.statusword)
         if self._task_pack is not None:

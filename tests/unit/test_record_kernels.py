@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, field_offsets
+from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, row_plan
 from hilgate.rig.sim import SimOptions, build_sim
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -78,9 +78,9 @@ def test_a_source_of_another_dtype_falls_back_to_the_field_by_field_fill(tmp_pat
         sim.close()
 
 
-def test_field_offsets_names_a_missing_or_mistyped_field() -> None:
+def test_row_plan_names_a_missing_or_mistyped_field() -> None:
     dtype = np.dtype([("cycle", "i8"), ("time_s", "f4")])
     with pytest.raises(ValueError, match="'time_s' is <f4"):
-        field_offsets(dtype, ("cycle", "time_s"), ("i8", "f8"))
+        row_plan(dtype, ("cycle", "time_s"), ("i8", "f8"))
     with pytest.raises(ValueError, match="no field 'phase'"):
-        field_offsets(np.dtype([("cycle", "i8"), ("time_s", "f8")]), BUS_FIELDS, BUS_KINDS)
+        row_plan(np.dtype([("cycle", "i8"), ("time_s", "f8")]), BUS_FIELDS, BUS_KINDS)

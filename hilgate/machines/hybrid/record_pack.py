@@ -6,7 +6,7 @@ from __future__ import annotations
 from numba import types as nt
 
 from hilgate.compiled import kernel
-from hilgate.record_kernels import ROW_ARGS, put_f8_mat, put_f8_mats, put_f8_rows, put_f8s, put_int, source
+from hilgate.record_kernels import ROW_ARGS, put_f8_mat, put_f8_mats, put_f8_rows, put_f8s, put_int, scratch, source
 
 TASK_FIELDS = ("k_ref", "theta_d", "p_est", "Q_est", "r_est", "p_d", "Q_d", "r_d", "fk_ok", "fk_iterations",
                "saturated", "fk_ns", "control_ns")
@@ -14,16 +14,22 @@ TASK_KINDS = ("i8", "f8", "f8", "f8", "f8", "f8", "f8", "f8", "u1", "i2", "u1", 
 
 
 _F = nt.float64
+_REF = (source(_F, 2, "C"), source(_F, 2, "C"), source(_F, 3, "C"), source(_F, 2, "C"))  # read-only, as sampled
+_POSE = (source(_F, 1, "C", readonly=False), source(_F, 2, "C", readonly=False), source(_F, 1, "C", readonly=False))
+_ANY_REF = (source(_F, 2), source(_F, 2), source(_F, 3), source(_F, 2))
+_ANY_POSE = (source(_F, 1), source(_F, 2), source(_F, 1))
+_INTS = (nt.int64, nt.int64, nt.int64, nt.int64)
 
 
-@kernel(nt.void(*ROW_ARGS, nt.int64, nt.int64, source(_F, 2), source(_F, 2), source(_F, 3), source(_F, 2), nt.boolean,
-                source(_F, 1), source(_F, 2), source(_F, 1), nt.int64, nt.int64, nt.int64, nt.int64))
-def pack_task(rows, i, off, sf, si, k, ramp_cycles, theta, p, Q, r, have_pose, pe_p, pe_Q, pe_r,  # type: ignore[no-untyped-def]
+@kernel(nt.void(*ROW_ARGS, nt.int64, nt.int64, *_REF, nt.boolean, *_POSE, *_INTS),
+        nt.void(*ROW_ARGS, nt.int64, nt.int64, *_ANY_REF, nt.boolean, *_ANY_POSE, *_INTS))
+def pack_task(rows, i, off, k, ramp_cycles, theta, p, Q, r, have_pose, pe_p, pe_Q, pe_r,  # type: ignore[no-untyped-def]
               fk_iterations, saturated, fk_ns, control_ns):
     """Row i: the reference sample k (theta, p, Q, r), the pose estimate when `have_pose`, and the counters,
-    at offsets `off` (TASK_FIELDS); before the first cycle (k < 0) only k_ref = -1 and fk_ok = 0, as
-    `fill_record` writes them."""
+    at the offsets of plan `off` (TASK_FIELDS); before the first cycle (k < 0) only k_ref = -1 and fk_ok = 0,
+    as `fill_record` writes them."""
     row = rows[i]
+    si, sf = scratch(off)
     if k < 0:
         put_int(row, off[0], -1, 8, si)
         put_int(row, off[8], 0, 1, si)

@@ -37,7 +37,7 @@ from hilgate.machines.hybrid.trajectory import (
     move_to_start,
 )
 from hilgate.machines.start_plan import StartPlan
-from hilgate.record_kernels import RowScratch, field_offsets
+from hilgate.record_kernels import row_plan
 from hilgate.records import FieldSpec
 
 KERNEL_MODULES = ("hilgate.machines.hybrid.kernels", "hilgate.machines.hybrid.control_kernels",
@@ -186,9 +186,7 @@ class HybridMotionTask(ReferenceTask):
         """The compiled `fill_record`: `pack(row_bytes, i)` writes this task's columns into row i of a batch of
         record `dtype` (its bytes, one row a line), the same bytes as `fill_record`. Raises ValueError when the
         dtype lacks a column of `record_fields` or has it of another type."""
-        off = field_offsets(dtype, TASK_FIELDS, TASK_KINDS)
-        scratch = RowScratch()
-        sf, si = scratch.f8, scratch.i8
+        off = row_plan(dtype, TASK_FIELDS, TASK_KINDS)
         fallback = self._guess  # passed (and not read) when there is no estimate
         timings = self.timings_ns
 
@@ -197,7 +195,7 @@ class HybridMotionTask(ReferenceTask):
             pe = self.pose_est
             have = pe is not None
             q = pe if pe is not None else fallback
-            pack_task(rows, i, off, sf, si, self.k_ref, self.ramp_cycles, ref.theta, ref.p, ref.Q, ref.r, have,
+            pack_task(rows, i, off, self.k_ref, self.ramp_cycles, ref.theta, ref.p, ref.Q, ref.r, have,
                       q.p, q.Q, q.r, self.fk_iterations, self.saturated, timings["fk"], timings["control"])
 
         return pack
