@@ -86,30 +86,6 @@ def put_ints(row, o, src, nbytes, si):  # type: ignore[no-untyped-def]
 
 
 @kernel()
-def put_f8_rows(row, o, src2d, k, sf):  # type: ignore[no-untyped-def]
-    """Row k of a 2-D float64 array (n, m)."""
-    b = sf.view(np.uint8)
-    for c in range(src2d.shape[1]):
-        sf[0] = src2d[k, c]
-        oc = o + 8 * c
-        for j in range(8):
-            row[oc + j] = b[j]
-
-
-@kernel()
-def put_f8_mats(row, o, src3d, k, sf):  # type: ignore[no-untyped-def]
-    """Matrix k of a 3-D float64 array (n, a, b), row-major."""
-    b = sf.view(np.uint8)
-    m = src3d.shape[2]
-    for r in range(src3d.shape[1]):
-        for c in range(m):
-            sf[0] = src3d[k, r, c]
-            oc = o + 8 * (r * m + c)
-            for j in range(8):
-                row[oc + j] = b[j]
-
-
-@kernel()
 def put_f8_mat(row, o, src2d, sf):  # type: ignore[no-untyped-def]
     """A 2-D float64 array, row-major."""
     b = sf.view(np.uint8)
@@ -164,4 +140,4 @@ def pack_bus(rows, i, off, cycle, time_s, phase, k_motion, compute_ns, theta, dt
 
 
 __all__ = ["BUS_FIELDS", "BUS_KINDS", "ROW_ARGS", "row_plan", "scratch", "pack_bus", "put_f8", "put_f8_mat",
-           "put_f8_mats", "put_f8_rows", "put_f8s", "put_int", "put_ints", "source"]
+           "put_f8s", "put_int", "put_ints", "source"]

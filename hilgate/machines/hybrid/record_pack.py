@@ -3,31 +3,43 @@ the task's `fill_record` (field by field) is the same row's reference."""
 
 from __future__ import annotations
 
+import numpy as np
 from numba import types as nt
 
 from hilgate.compiled import kernel
-from hilgate.record_kernels import ROW_ARGS, put_f8_mat, put_f8_mats, put_f8_rows, put_f8s, put_int, scratch, source
+from hilgate.machines.hybrid.control_kernels import R_P, R_Q, R_R, R_TH
+from hilgate.record_kernels import ROW_ARGS, put_f8_mat, put_f8s, put_int, scratch, source
 
 TASK_FIELDS = ("k_ref", "theta_d", "p_est", "Q_est", "r_est", "p_d", "Q_d", "r_d", "fk_ok", "fk_iterations",
                "saturated", "fk_ns", "control_ns")
 TASK_KINDS = ("i8", "f8", "f8", "f8", "f8", "f8", "f8", "f8", "u1", "i2", "u1", "i8", "i8")
 
 
+@kernel()
+def put_ref(row, o, ref, k, start, n, sf):  # type: ignore[no-untyped-def]
+    """Elements start .. start + n of row k of the packed reference."""
+    b = sf.view(np.uint8)
+    for c in range(n):
+        sf[0] = ref[k, start + c]
+        oc = o + 8 * c
+        for j in range(8):
+            row[oc + j] = b[j]
+
+
 _F = nt.float64
-_REF = (source(_F, 2, "C"), source(_F, 2, "C"), source(_F, 3, "C"), source(_F, 2, "C"))  # read-only, as sampled
 _POSE = (source(_F, 1, "C", readonly=False), source(_F, 2, "C", readonly=False), source(_F, 1, "C", readonly=False))
-_ANY_REF = (source(_F, 2), source(_F, 2), source(_F, 3), source(_F, 2))
 _ANY_POSE = (source(_F, 1), source(_F, 2), source(_F, 1))
 _INTS = (nt.int64, nt.int64, nt.int64, nt.int64)
 
 
-@kernel(nt.void(*ROW_ARGS, nt.int64, nt.int64, *_REF, nt.boolean, *_POSE, *_INTS),
-        nt.void(*ROW_ARGS, nt.int64, nt.int64, *_ANY_REF, nt.boolean, *_ANY_POSE, *_INTS))
-def pack_task(rows, i, off, k, ramp_cycles, theta, p, Q, r, have_pose, pe_p, pe_Q, pe_r,  # type: ignore[no-untyped-def]
+@kernel(nt.void(*ROW_ARGS, nt.int64, nt.int64, source(_F, 2, "C", readonly=False), nt.boolean, *_POSE, *_INTS),
+        nt.void(*ROW_ARGS, nt.int64, nt.int64, source(_F, 2), nt.boolean, *_ANY_POSE, *_INTS))
+def pack_task(rows, i, off, k, ramp_cycles, ref, have_pose, pe_p, pe_Q, pe_r,  # type: ignore[no-untyped-def]
               fk_iterations, saturated, fk_ns, control_ns):
-    """Row i: the reference sample k (theta, p, Q, r), the pose estimate when `have_pose`, and the counters,
-    at the offsets of plan `off` (TASK_FIELDS); before the first cycle (k < 0) only k_ref = -1 and fk_ok = 0,
-    as `fill_record` writes them."""
+    """Row i: sample k of the packed reference `ref` (the trajectory's `packed` rows, control_kernels' REF
+    layout: theta, p, Q row-major, r), the pose estimate when `have_pose`, and the counters, at the offsets of
+    plan `off` (TASK_FIELDS); before the first cycle (k < 0) only k_ref = -1 and fk_ok = 0, as `fill_record`
+    writes them."""
     row = rows[i]
     si, sf = scratch(off)
     if k < 0:
@@ -35,10 +47,10 @@ def pack_task(rows, i, off, k, ramp_cycles, theta, p, Q, r, have_pose, pe_p, pe_
         put_int(row, off[8], 0, 1, si)
         return
     put_int(row, off[0], k - ramp_cycles, 8, si)
-    put_f8_rows(row, off[1], theta, k, sf)
-    put_f8_rows(row, off[5], p, k, sf)
-    put_f8_mats(row, off[6], Q, k, sf)
-    put_f8_rows(row, off[7], r, k, sf)
+    put_ref(row, off[1], ref, k, R_TH, 9, sf)
+    put_ref(row, off[5], ref, k, R_P, 3, sf)
+    put_ref(row, off[6], ref, k, R_Q, 9, sf)
+    put_ref(row, off[7], ref, k, R_R, 3, sf)
     if have_pose:
         put_f8s(row, off[2], pe_p, sf)
         put_f8_mat(row, off[3], pe_Q, sf)

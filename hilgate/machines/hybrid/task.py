@@ -195,7 +195,7 @@ class HybridMotionTask(ReferenceTask):
             pe = self.pose_est
             have = pe is not None
             q = pe if pe is not None else fallback
-            pack_task(rows, i, off, self.k_ref, self.ramp_cycles, ref.theta, ref.p, ref.Q, ref.r, have,
+            pack_task(rows, i, off, self.k_ref, self.ramp_cycles, ref.packed, have,
                       q.p, q.Q, q.r, self.fk_iterations, self.saturated, timings["fk"], timings["control"])
 
         return pack
