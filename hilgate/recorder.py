@@ -71,10 +71,6 @@ class RunRecorder:
 
     def on_cycle(self, k: int, now_s: float, ex: Executive) -> None:
         t0 = time.perf_counter_ns()
-        self._on_cycle(k, now_s, ex)
-        self.ns += time.perf_counter_ns() - t0
-
-    def _on_cycle(self, k: int, now_s: float, ex: Executive) -> None:
         if len(ex.events) != self._events_seen:
             self._write_events(ex.events)
         w = self.writer
@@ -88,6 +84,7 @@ class RunRecorder:
         else:
             self.fill_row(w.cols, w.i, ex)
         w.commit()
+        self.ns += time.perf_counter_ns() - t0
 
     def pack_row(self, rows: np.ndarray, i: int, ex: Executive) -> None:
         """`fill_row` compiled: row i of a batch's bytes (`rows`, one row a line), the same bytes."""
