@@ -9,7 +9,7 @@ the scratch slots of the caller's plan (`row_plan`) to get their bytes.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numba import types as nt
@@ -105,8 +105,7 @@ BUS_FIELDS = ("cycle", "time_s", "phase", "k_motion", "theta", "dtheta", "torque
 BUS_KINDS = ("i8", "f8", "u1", "i8", "f8", "f8", "f8", "f8", "u2", "i8")
 
 
-
-def source(dtype: Any, ndim: int, layout: str = "A", *, readonly: bool = True) -> Any:
+def source(dtype: Any, ndim: int, layout: Literal["C", "A"] = "A", *, readonly: bool = True) -> Any:
     """The numba type of a source argument. A kernel is registered first with the types its sources have in a run
     (an exact match is the dispatcher's fast path), then with read-only any-layout ones, which every array of
     that dtype and rank converts to (slower to dispatch: the conversion is resolved per call)."""
