@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, row_plan
+from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, pack_bus, row_plan
 from hilgate.rig.sim import SimOptions, build_sim
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -84,3 +84,22 @@ def test_row_plan_names_a_missing_or_mistyped_field() -> None:
         row_plan(dtype, ("cycle", "time_s"), ("i8", "f8"))
     with pytest.raises(ValueError, match="no field 'phase'"):
         row_plan(np.dtype([("cycle", "i8"), ("time_s", "f8")]), BUS_FIELDS, BUS_KINDS)
+
+
+def test_pack_bus_takes_strided_read_only_sources_and_a_uint16_statusword() -> None:
+    """The any-layout read-only signatures: the same bytes as numpy's field-by-field assignment."""
+    dtype = np.dtype([(n, k, (9,)) if n in ("theta", "dtheta", "torque_cmd", "torque_actual", "statusword") else (n, k)
+                      for n, k in zip(BUS_FIELDS, BUS_KINDS, strict=True)])
+    rng = np.random.default_rng(3)
+    wide = rng.normal(size=(4, 18))
+    theta, dtheta, tcmd, tact = (wide[j, ::2] for j in range(4))  # strided views
+    theta.flags.writeable = False
+    sw = rng.integers(0, 1 << 16, 9).astype(np.uint16)
+    rows = np.zeros(2, dtype)
+    packed = rows.view(np.uint8).reshape(2, dtype.itemsize)
+    pack_bus(packed, 1, row_plan(dtype, BUS_FIELDS, BUS_KINDS), -3, 0.125, 200, 7, 123456789, theta, dtheta, tcmd,
+             tact, sw)
+    ref = np.zeros(2, dtype)
+    for name, value in zip(BUS_FIELDS, (-3, 0.125, 200, 7, theta, dtheta, tcmd, tact, sw, 123456789), strict=True):
+        ref[name][1] = value
+    assert packed.tobytes() == ref.tobytes()
