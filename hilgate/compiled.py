@@ -9,13 +9,15 @@ valid on every machine or VM that shares it), the `kernel` decorator of every pe
 machines (nopython, cached on disk, no fast-math, so that results are IEEE-exact up to the order of operations; the
 GIL kept: a kernel of a few microseconds gains nothing from releasing it and would hand the cycle's thread to
 another one mid-cycle), their registry and signatures, `f64` (an argument as the kernels take it), `compile_all`
-(before the loop: at start-up; afterwards a call that matches no signature raises instead of compiling) and
+(before the loop: at start-up; afterwards a call that matches no signature raises instead of compiling; what it
+loaded is frozen out of the cyclic garbage collector, gc.freeze) and
 `compilations` (signatures compiled or loaded so far: a test holds it constant across a run). It must not compile
 anything inside a cycle.
 """
 
 from __future__ import annotations
 
+import gc
 import os
 import shutil
 import tempfile
@@ -146,6 +148,7 @@ def compile_all(modules: Sequence[str] | None = None) -> CompileReport:
     t0 = time.perf_counter()
     todo = [k for k in REGISTRY if modules is None or k.name.rpartition(".")[0] in modules]
     n = 0
+    before = compilations()
     for k in todo:
         k.dispatcher.disable_compile(False)
         for sig in k.signatures:
@@ -153,6 +156,13 @@ def compile_all(modules: Sequence[str] | None = None) -> CompileReport:
             n += 1
         # from now on a call that matches no signature raises TypeError instead of compiling in a cycle
         k.dispatcher.disable_compile(True)
+    if compilations() != before:
+        # numba's type registries, the dispatchers and their loaded code (some 10^5 objects) live as long as
+        # the process: out of the cyclic collector's reach from now on, so that the full collection before a
+        # loop and the collections at interpreter exit do not walk them again (about 0.1 s each). gc.freeze
+        # moves every object alive now, so a reference cycle already unreachable at this point is not
+        # reclaimed; objects without cycles are still freed by their reference counts.
+        gc.freeze()
     return CompileReport(len(todo), n, time.perf_counter() - t0, None if cache_dir is None else str(cache_dir))
 
 

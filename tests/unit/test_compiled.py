@@ -2,10 +2,11 @@
 CacheDirectory, the user's XDG cache, the temporary directory, never a read-only place but seeded from one, in
 memory when nothing is writable), what `f64`
 passes through untouched, and that a registered kernel called with an unregistered type raises instead of
-compiling once compile_all has run."""
+compiling once compile_all has run, and that compile_all freezes (gc.freeze) once it loaded something new."""
 
 from __future__ import annotations
 
+import gc
 import os
 from pathlib import Path
 
@@ -100,3 +101,22 @@ def test_no_usable_temporary_directory_does_not_hide_systemds_cache_directory(tm
     monkeypatch.setattr(tempfile, "gettempdir", no_tmp)
     assert compiled.choose_cache_dir({"CACHE_DIRECTORY": str(tmp_path / "var")}) == tmp_path / "var" / "numba"
     assert compiled.choose_cache_dir({"CACHE_DIRECTORY": "/proc/hilgate-cache"}) is None
+
+
+@compiled.kernel("float64(float64)")
+def _twice(x: float) -> float:
+    return 2.0 * x
+
+
+def test_compile_all_freezes_what_is_alive_when_it_loaded_something_new() -> None:
+    gc.unfreeze()
+    try:
+        compiled.compile_all(("hilgate.fieldbus.kernels",))
+        compiled.compile_all(("hilgate.fieldbus.kernels",))  # nothing new: nothing frozen
+        assert gc.get_freeze_count() == 0
+        assert len(_twice.signatures) == 0  # only compiled here
+        compiled.compile_all((__name__,))
+        assert len(_twice.signatures) == 1 and _twice(2.0) == 4.0
+        assert gc.get_freeze_count() > 0  # the kernels' objects are out of the collector's reach
+    finally:
+        gc.unfreeze()
