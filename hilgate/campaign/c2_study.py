@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from hilgate.campaign.runs import default_config, run_all, run_spec
-from hilgate.campaign.scoring import ratio, score_run_dir, stats
 from hilgate.machines.hybrid.paper_tables import paper_figures
+
+# The runs and their scoring (hilgate.campaign.runs, .scoring: the whole simulation) are imported by the
+# functions that use them: the command line reads VARIANT_NAMES here for every command, `hilgate run` included.
 
 SHIPPED = "shipped"
 C1, C2 = "ct", "ct-static"
@@ -79,6 +80,7 @@ def _toml_value(v: Any) -> str:
 
 def write_robot_file(v: Variant, out_dir: Path) -> Path:
     """A robot description extending the shipped one with the variant's platform bodies (PA1, PA3)."""
+    from hilgate.campaign.runs import default_config
     from hilgate.machines.hybrid.description import load_description
     from hilgate.rig.load import load_rig
 
@@ -117,6 +119,7 @@ def model_difference(platform: str, overrides: dict[str, dict[str, Any]] | None 
     run's record, along its measured poses: per motor group the RMS and max (mN m), and the quasi-static joint
     error (deg) of the difference through M_i K_p; the platform's mass, centre of mass, and the fraction of the
     trajectory tilted by more than 1 deg."""
+    from hilgate.campaign.runs import default_config
     from hilgate.machines.hybrid.description import Pose
     from hilgate.machines.hybrid.dynamics import LegDynamics, PlatformDynamics
     from hilgate.machines.hybrid.machine import load_robot, sections_of
@@ -174,6 +177,8 @@ def model_difference(platform: str, overrides: dict[str, dict[str, Any]] | None 
 
 # ------------------------------------------------------------------------------------------- runs
 def _group_ratio(x: list[float] | None, c1: list[float] | None, idx: tuple[int, ...]) -> float | None:
+    from hilgate.campaign.scoring import ratio
+
     r = ratio(x, c1) if (x is not None and c1 is not None) else None
     vals = [r[i] for i in idx if r is not None and r[i] is not None]
     return float(np.mean(vals)) if vals else None
@@ -183,6 +188,8 @@ def c2_ratios(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> dict[str, A
     """C2/C1 over the seeds from (C1 run, C2 run) pairs, each pair scored on the window both completed: position,
     orientation, the mean of the three redundant parameters' ratios and of each motor group's; with C1's own
     figures and how many runs stopped early."""
+    from hilgate.campaign.scoring import ratio, score_run_dir, stats
+
     per_seed = []
     for c1, c2 in pairs:
         if "error" in c1 or "error" in c2:
@@ -227,6 +234,7 @@ def run_c2_study(*, out_dir: Path, seeds: tuple[int, ...], duration_s: float | N
     """The C2 study: the model's difference for the shipped robot and each variant, C1 and C2 runs of each
     variant (every platform and seed), and C2/C1 of each beside the shipped runs' (`shipped_runs`: the
     comparison's, with their records) and the paper's. `overrides`: of every run's rig, beneath the variants'."""
+    from hilgate.campaign.runs import run_all, run_spec
     from hilgate.configio import merge_tables
 
     out_dir = Path(out_dir)

@@ -25,12 +25,29 @@ from drives.emulator import DriveEmulator
 from drives.encoder import build_encoder
 from hilgate.config import Rig
 from hilgate.configio import from_table
+from hilgate.errors import ConfigError
 from hilgate.machines.base import FarSide
-from hilgate.machines.delta_gough.far_side import FAR_SIDE as DELTA_GOUGH
-from hilgate.machines.hybrid.far_side import FAR_SIDE as HYBRID
+from hilgate.machines.registry import KINDS
 from hilgate.records import FieldSpec, make_dtype
 
-FAR_SIDES: dict[str, FarSide] = {"hybrid": HYBRID, "delta-gough": DELTA_GOUGH}
+_FAR_SIDES: dict[str, FarSide] = {}
+
+
+def far_side_of(kind: str) -> FarSide:
+    """The far half of the machine of a rig kind, its modules (and its plant's) imported at the first call:
+    a run of one machine imports nothing of the other's. ConfigError for an unknown kind."""
+    if kind not in _FAR_SIDES:
+        if kind == "hybrid":
+            from hilgate.machines.hybrid.far_side import FAR_SIDE as hybrid
+
+            _FAR_SIDES[kind] = hybrid
+        elif kind == "delta-gough":
+            from hilgate.machines.delta_gough.far_side import FAR_SIDE as delta_gough
+
+            _FAR_SIDES[kind] = delta_gough
+        else:
+            raise ConfigError(f"no far side (plant) for machine kind {kind!r} (known: {', '.join(KINDS)})")
+    return _FAR_SIDES[kind]
 
 
 class PlantStepper:
@@ -104,7 +121,7 @@ def build_far_side(rig: Rig, buses: Mapping[str, can.BusABC], *, free_run_period
     """Plant, emulated drives and encoders of a loaded rig on the far ends of its buses (one per [[bus]]).
     `free_run_period_s`: the devices' time runs on without SYNC (a silent gateway); `plant`: use this plant
     instead of building one (tests). Raises ConfigError (a bad EDS, a plant that cannot be assembled)."""
-    far = FAR_SIDES[rig.rig.kind]
+    far = far_side_of(rig.rig.kind)
     T = rig.executive.period_s
     plant = plant if plant is not None else far.build_plant(rig, period_s=T)
     stepper = PlantStepper(plant, far)

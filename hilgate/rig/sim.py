@@ -27,7 +27,7 @@ from hilgate.executive import Phase
 from hilgate.fieldbus.waiter import LockstepWaiter, RealtimeWaiter
 from hilgate.plots import write_run_plots
 from hilgate.records import FrameLog, RunDirClaim, claim_run_dir
-from hilgate.rig.far_side import FAR_SIDES, build_far_side
+from hilgate.rig.far_side import build_far_side, far_side_of
 from hilgate.rig.gateway import Gateway, HookFactory, build_gateway
 from hilgate.rig.load import load_rig, machine_of
 from hilgate.rig.mujoco_log import MUJOCO_LOG_NAME, route_mujoco_warnings
@@ -182,7 +182,7 @@ class SimRig:
         self.clock_now[0] = t
 
     def _build_gateway(self, out: Path, *, frame_log: FrameLog | None) -> None:
-        truth = (FAR_SIDES[self.rig.rig.kind].truth_fields(), self._fill_truth)
+        truth = (far_side_of(self.rig.rig.kind).truth_fields(), self._fill_truth)
         self.gateway: Gateway = build_gateway(self.rig, self.gw_buses, out_dir=out, frame_log=frame_log,
                                               header={"seed": self.seed}, record_extra=truth,
                                               hook_factories=self.opts.hook_factories)

@@ -1,6 +1,7 @@
 """The shape of the code: no import cycle among the project's modules (imports inside functions and under
-TYPE_CHECKING count), no module over 800 lines, no class over 400 lines, and the gateway side (`hilgate run`)
-imports no simulation code. Each test reads the source (ast) and fails on any new violation, naming it.
+TYPE_CHECKING count), no module over 800 lines, no class over 400 lines, the gateway side (`hilgate run`)
+imports no simulation code, and a rig of one machine nothing of the other's. Each test reads the source (ast)
+or a fresh interpreter's sys.modules and fails on any new violation, naming it.
 """
 
 from __future__ import annotations
@@ -124,11 +125,12 @@ def test_no_module_over_800_lines_and_no_class_over_400() -> None:
 
 @pytest.mark.parametrize("config", ["vcan-pa1.toml", "delta-gough.toml"])
 def test_hilgate_run_imports_no_simulation_code(config: str) -> None:
-    """`hilgate run` (through the command line's module) builds and starts the gateway of a rig (here against
-    in-process buses where nothing answers: it gives up at boot, exit 1) without loading the emulated drives,
-    the plants or MuJoCo: checked in a fresh interpreter through sys.modules."""
+    """`hilgate run` (through the command line's module and its parser) builds and starts the gateway of a rig
+    (here against in-process buses where nothing answers: it gives up at boot, exit 1) without loading the
+    emulated drives, the plants or MuJoCo: checked in a fresh interpreter through sys.modules."""
     code = ("import sys\n"
             "from hilgate import cli, service\n"
+            "cli.build_parser()  # every command's options, as `hilgate run` builds them\n"
             "from hilgate.transport import LoopbackBus\n"
             "def opener(interface, channel, *, fd, **kw):\n"
             "    return LoopbackBus('arch-' + channel, fd=fd)\n"
@@ -141,3 +143,34 @@ def test_hilgate_run_imports_no_simulation_code(config: str) -> None:
             "print(code, ','.join(bad))\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["1"], out.stdout + out.stderr
+
+
+@pytest.mark.parametrize(("config", "other"), [("hybrid-pa1.toml", ("hilgate.machines.delta_gough", "plant.delta")),
+                                               ("delta-gough.toml", ("hilgate.machines.hybrid", "plant.hybrid"))])
+def test_a_rig_of_one_machine_imports_nothing_of_the_other(config: str, other: tuple[str, ...]) -> None:
+    """Loading a rig, its machine plug-in and its far side (plant) imports no module of the other machine:
+    the registries import a machine when a rig of its kind asks for it (fresh interpreter, sys.modules)."""
+    code = ("import sys\n"
+            "from hilgate.rig.far_side import far_side_of\n"
+            "from hilgate.rig.load import load_rig\n"
+            "from hilgate.machines.registry import KINDS, machine\n"
+            f"rig = load_rig('config/{config}')\n"
+            "assert machine(rig.rig.kind).kind == rig.rig.kind and rig.rig.kind in KINDS\n"
+            "far_side_of(rig.rig.kind)\n"
+            f"print(sorted(m for m in sys.modules if m.startswith({other!r})))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["[]"], out.stdout + out.stderr
+
+
+def test_every_machine_kind_is_known_to_both_registries_and_an_unknown_one_is_named() -> None:
+    from hilgate.errors import ConfigError
+    from hilgate.machines.registry import KINDS, machine
+    from hilgate.rig.far_side import far_side_of
+
+    for kind in KINDS:
+        assert machine(kind).kind == kind
+        assert far_side_of(kind) is not None
+    with pytest.raises(ConfigError, match=r"'lathe'.*hybrid, delta-gough"):
+        machine("lathe")
+    with pytest.raises(ConfigError, match=r"'lathe'"):
+        far_side_of("lathe")
