@@ -109,6 +109,7 @@ class MujocoPlant:
         self._half_step_s = 0.5 * self.timestep_s
         self._warning_count = self.data.warning.number
         self._warnings0 = self._warning_count.tobytes()
+        self._warnings0_counts = self._warning_count.copy()  # the same, as the compiled checks take it
         self._n_motors = n_motors
 
     def _reset_core(self) -> None:
@@ -117,6 +118,7 @@ class MujocoPlant:
         self._pending = None
         self._steps = 0
         self._warnings0 = self._warning_count.tobytes()
+        self._warnings0_counts[:] = self._warning_count
 
     def motor_label(self, i: int) -> str:
         return f"motor {i}"
@@ -165,9 +167,13 @@ class MujocoPlant:
         count says (MuJoCo reset the simulation). Two C-level comparisons; the diagnosis only on a trip."""
         if self._warning_count.tobytes() != self._warnings0:
             return self._warning_reason()
-        d = self.data
-        if abs(d.time - self._steps * self.timestep_s) > self._half_step_s:
-            return (f"simulated time {d.time:.6f} s is not {self._steps} steps of {self.timestep_s} s "
+        return self._time_fault()
+
+    def _time_fault(self) -> str | None:
+        """Simulated time not where the step count says (MuJoCo reset the simulation), or None."""
+        t = self.data.time
+        if abs(t - self._steps * self.timestep_s) > self._half_step_s:
+            return (f"simulated time {t:.6f} s is not {self._steps} steps of {self.timestep_s} s "
                     "(MuJoCo reset the simulation)")
         return None
 

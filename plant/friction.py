@@ -28,6 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from hilgate.compiled import compile_all
+from plant.kernels import stribeck_limits, stribeck_speeds
+
 
 class StribeckFriction:
     """The Stribeck dry friction of some dofs of a MuJoCo model (the others keep their constant friction).
@@ -39,7 +42,7 @@ class StribeckFriction:
     Cycle methods (never raise): `update()`, `set_brake()`.
     """
 
-    __slots__ = ("_frictionloss", "_qvel", "dofs", "coulomb", "_base", "_extra", "_neg_inv_v2")
+    __slots__ = ("_frictionloss", "_qvel", "dofs", "coulomb", "_base", "_extra", "_neg_inv_v2", "_work")
 
     def __init__(self, model: Any, data: Any, dofs: Sequence[int], *, coulomb: Sequence[float],
                  breakaway: Sequence[float], stribeck_velocity: Sequence[float]) -> None:
@@ -55,11 +58,13 @@ class StribeckFriction:
         # through the bindings inside the cycle
         self._frictionloss = model.dof_frictionloss
         self._qvel = data.qvel
-        self.dofs = np.asarray(dofs, dtype=np.intp)
+        self.dofs = np.asarray(dofs, dtype=np.int64)
         self.coulomb = fc
         self._base = fc.copy()  # Coulomb + brake
         self._extra = fs - fc
         self._neg_inv_v2 = -1.0 / (vs * vs)
+        self._work = np.zeros(n)  # the Stribeck term of each dof, in place
+        compile_all(("plant.kernels",))  # before any cycle
 
     def limit(self, velocity: np.ndarray) -> np.ndarray:
         """The friction limit f(v) + brake of each dof at the given velocities (evaluation, tests)."""
@@ -71,12 +76,10 @@ class StribeckFriction:
         self._base[k] = self.coulomb[k] + force
 
     def update(self) -> None:
-        """Cycle. The friction limits of the dofs from their velocities now (before a physics step): six array
-        operations on the friction dofs (about 7 us; tests/bench/bench_plant.py --effects)."""
-        b = self._qvel[self.dofs]
-        b *= b
-        b *= self._neg_inv_v2
-        np.exp(b, out=b)
-        b *= self._extra
-        b += self._base
-        self._frictionloss[self.dofs] = b
+        """Cycle. The friction limits of the dofs from their velocities now (before a physics step): the
+        compiled halves of plant.kernels around numpy's exponential, bit for bit `limit` (about 2 us;
+        tests/bench/bench_plant.py --effects)."""
+        w = self._work
+        stribeck_speeds(self._qvel, self.dofs, self._neg_inv_v2, w)
+        np.exp(w, out=w)
+        stribeck_limits(w, self.dofs, self._extra, self._base, self._frictionloss)

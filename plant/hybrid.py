@@ -14,12 +14,14 @@ import math
 import mujoco
 import numpy as np
 
+from hilgate.compiled import compile_all
 from hilgate.errors import ConfigError, PlantFault
 from hilgate.machines.hybrid.description import HybridDescription, Pose
 from hilgate.machines.hybrid.kinematics import HybridKinematics
 from hilgate.machines.hybrid.plant_config import PlantConfig, PlantEffects, PlantOptions, PlantPerturbation
 from plant.core import PLANT_OK, MotorAxis, MujocoPlant, PlantStatus, compute_substeps
 from plant.friction import StribeckFriction
+from plant.kernels import STEP_CONSTRAINT, STEP_NONFINITE, STEP_WARNING, step_checks
 from plant.mjcf import (
     FLEX_JOINTS,
     LEG_JOINTS,
@@ -103,7 +105,7 @@ class HybridPlant(MujocoPlant):
         self._bound2 = self.options.constraint_violation_max_m**2
         # advance() runs every control period: bind what it calls once
         self._mj_step = mujoco.mj_step
-        self._mj_get_state = mujoco.mj_getState
+        compile_all(("plant.kernels",))  # the compiled checks of advance(), before any cycle
 
         def jid(name: str) -> int:
             return int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name))
@@ -286,15 +288,18 @@ class HybridPlant(MujocoPlant):
                 self._mj_step(self.model, d)
         self._steps += self.substeps
         c = self._candidate
-        snap = self._snapshots[c]
-        self._mj_get_state(self.model, d, snap, _STATE_SPEC)
-        if not math.isfinite(snap.dot(snap)):
+        # the state snapshot (mj_getState's qpos | qvel), finiteness, warnings and the constraint prefilter in
+        # one compiled call; each diagnosis in the order the checks had
+        check = step_checks(self._qpos, self._qvel, self._snapshots[c], self._warning_count, self._warnings0_counts,
+                            d.efc_pos, self._ne, self._prefilter2)
+        if check == STEP_NONFINITE:
             return self._latch(self._nonfinite_reason())
-        failed = self._step_fault()
+        if check == STEP_WARNING:
+            return self._latch(self._warning_reason())
+        failed = self._time_fault()
         if failed is not None:
             return self._latch(failed)
-        e = d.efc_pos[: self._ne]
-        if not e.dot(e) <= self._prefilter2:  # also catches NaN
+        if check == STEP_CONSTRAINT:  # the prefilter tripped (or NaN): the exact check decides
             worst, name = self._worst_violation(d)
             if not worst <= self.options.constraint_violation_max_m:  # also catches NaN
                 return self._latch(

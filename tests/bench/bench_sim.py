@@ -10,11 +10,16 @@ Reports, from one run each:
   (max_consecutive_overruns is raised for the benchmark);
 - the kinematics (`hilgate kinematics --config config/hybrid-pa1.toml --bench --json`: FK, IK medians);
 - start-up: the wall time of `hilgate sim --duration 0.01` as a new process, with a cold kernel cache (an empty
-  NUMBA_CACHE_DIR) and a warm one (the same directory again), and the kernels' compile_all time in this process;
+  NUMBA_CACHE_DIR), a warm one (the same directory again), and a warm one with the modules' bytecode cached too
+  (`warm_bytecode_s`: a private PYTHONPYCACHEPREFIX filled by a run before, as an installed package has its .pyc
+  files; `warm_s` compiles every module from source when the environment sets PYTHONDONTWRITEBYTECODE), and the
+  kernels' compile_all time in this process. `--startup-repeats N` measures them N times, alternating between
+  the checkouts with `--baseline`, and reports the medians; `--startup-only` measures nothing else;
 - with `--compare`, the wall time of `hilgate compare --duration D` on 1 worker and on the local cores.
 `--baseline DIR` measures another checkout (e.g. the main branch) the same way in the same sitting, one after
 the other, and prints both columns and their ratio (its own bench_sim.py gives the figures it knows).
-Run: `.venv/bin/python tests/bench/bench_sim.py [--duration S] [--baseline DIR] [--compare] [--json]`. It
+Run: `.venv/bin/python tests/bench/bench_sim.py [--duration S] [--baseline DIR] [--compare] [--startup-repeats N]
+[--startup-only] [--json]`. It
 asserts nothing; figures on a shared machine are noisy: compare within one run, quote medians and ratios.
 """
 
@@ -23,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -79,21 +85,59 @@ def _env(tree: Path, **extra: str) -> dict[str, str]:
     return env
 
 
-def _cli(tree: Path, args: list[str], **env: str) -> tuple[float, str]:
+def _cli(tree: Path, args: list[str], *, drop: tuple[str, ...] = (), **env: str) -> tuple[float, str]:
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "hilgate.cli", *args], cwd=tree, env=_env(tree, **env),
+    full = _env(tree, **env)
+    for name in drop:
+        full.pop(name, None)
+    done = subprocess.run([sys.executable, "-m", "hilgate.cli", *args], cwd=tree, env=full,
                           capture_output=True, text=True, check=True)
     return time.perf_counter() - t0, done.stdout
 
 
+_SIM = ["sim", "--duration", "0.01", "--no-plots", "--quiet"]
+
+
+def _startup_wall(tree: Path, tmp: str, label: str) -> float:
+    """One `hilgate sim --duration 0.01` of `tree` as a new process, its kernel cache in tmp/numba: `cold_s`
+    (tmp/numba must not exist yet), `warm_s`, or `warm_bytecode_s` (the bytecode in tmp/pyc: a first run fills
+    it, untimed, when it is not there)."""
+    if label != "warm_bytecode_s":
+        return _cli(tree, [*_SIM, "--out", f"{tmp}/out-{label}"], NUMBA_CACHE_DIR=f"{tmp}/numba")[0]
+    env = {"NUMBA_CACHE_DIR": f"{tmp}/numba", "PYTHONPYCACHEPREFIX": f"{tmp}/pyc"}
+    if not Path(f"{tmp}/pyc").exists():
+        _cli(tree, [*_SIM, "--out", f"{tmp}/out-pyc-fill"], drop=("PYTHONDONTWRITEBYTECODE",), **env)
+    return _cli(tree, [*_SIM, "--out", f"{tmp}/out-{label}"], drop=("PYTHONDONTWRITEBYTECODE",), **env)[0]
+
+
+STARTUP_FIGURES = ("cold_s", "warm_s", "warm_bytecode_s")
+
+
 def startup(tree: Path) -> dict[str, float]:
-    """Wall seconds of `hilgate sim --duration 0.01` as a new process: cold kernel cache, then warm."""
-    out: dict[str, float] = {}
+    """Wall seconds of `hilgate sim --duration 0.01` as a new process: cold kernel cache, then warm, then warm
+    with the modules' bytecode cached."""
     with tempfile.TemporaryDirectory() as tmp:
-        for label in ("cold_s", "warm_s"):
-            wall, _ = _cli(tree, ["sim", "--duration", "0.01", "--no-plots", "--quiet", "--out", f"{tmp}/out"],
-                           NUMBA_CACHE_DIR=f"{tmp}/numba")
-            out[label] = wall
+        return {label: _startup_wall(tree, tmp, label) for label in STARTUP_FIGURES}
+
+
+def startup_alternating(trees: dict[str, Path], repeats: int) -> dict[str, dict[str, Any]]:
+    """The start-up figures of each checkout `repeats` times, each figure alternating between the checkouts
+    (cold A, cold B, warm A, warm B, ...: each repetition with its own empty kernel cache): the medians, every
+    value, and the load average before and after."""
+    values: dict[str, dict[str, list[float]]] = {name: {k: [] for k in STARTUP_FIGURES} for name in trees}
+    load0 = os.getloadavg()
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            for label in STARTUP_FIGURES:
+                for name, tree in trees.items():
+                    values[name][label].append(_startup_wall(tree, f"{tmp}/{name}", label))
+    load1 = os.getloadavg()
+    out: dict[str, dict[str, Any]] = {}
+    for name, vs in values.items():
+        med: dict[str, Any] = {k: statistics.median(v) for k, v in vs.items()}
+        med["values"] = {k: [round(x, 3) for x in v] for k, v in vs.items()}
+        med["loadavg"] = [load0, load1]
+        out[name] = med
     return out
 
 
@@ -133,7 +177,6 @@ def measure(tree: Path, args: argparse.Namespace) -> dict[str, Any]:
         done = subprocess.run(cmd, cwd=tree, env=_env(tree), capture_output=True, text=True)
     res: dict[str, Any] = json.loads(done.stdout)
     res["kinematics"] = kinematics(tree)
-    res["startup"] = startup(tree)
     if args.compare:
         res["compare"] = compare_walls(tree, args.compare_duration)
     res["loadavg"] = os.getloadavg()
@@ -164,6 +207,7 @@ FIGURES = [
     ("kinematics ik median µs", ("kinematics", "ik_median_us")),
     ("start-up cold s", ("startup", "cold_s")),
     ("start-up warm s", ("startup", "warm_s")),
+    ("start-up warm, bytecode s", ("startup", "warm_bytecode_s")),
     ("compare sequential s", ("compare", "sequential_s")),
     ("compare parallel s", ("compare", "parallel_s")),
 ]
@@ -184,6 +228,9 @@ def main() -> None:
     ap.add_argument("--baseline", type=Path, help="another checkout to measure the same way (e.g. main)")
     ap.add_argument("--compare", action="store_true", help="also time hilgate compare, sequential and parallel")
     ap.add_argument("--compare-duration", type=float, default=2.0)
+    ap.add_argument("--startup-repeats", type=int, default=1, metavar="N",
+                    help="start-up figures: medians of N measurements, alternating between the checkouts")
+    ap.add_argument("--startup-only", action="store_true", help="the start-up figures only")
     ap.add_argument("--inner", action="store_true", help=argparse.SUPPRESS)  # the run figures only, in-process
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -193,7 +240,12 @@ def main() -> None:
     trees = {"this": ROOT}
     if args.baseline is not None:
         trees = {"baseline": args.baseline.resolve(), "this": ROOT}
-    res = {name: measure(tree, args) for name, tree in trees.items()}
+    if args.startup_repeats < 1:
+        ap.error(f"--startup-repeats {args.startup_repeats}: must be >= 1")
+    res: dict[str, Any] = {name: ({"loadavg": os.getloadavg()} if args.startup_only else measure(tree, args))
+                           for name, tree in trees.items()}
+    for name, figures in startup_alternating(trees, args.startup_repeats).items():
+        res[name]["startup"] = figures
     if args.json:
         print(json.dumps(res, indent=1))
         return
@@ -209,7 +261,8 @@ def main() -> None:
             ratio = f"   {vals[0] / vals[1]:.2f}x"
         print(f"{label:<30}{cells}{ratio}")
     for n in names:
-        print(f"load average during '{n}': {res[n]['loadavg']}")
+        print(f"load average during '{n}': {res[n]['loadavg']}; around its start-up figures (before, after): "
+              f"{res[n]['startup']['loadavg']}")
 
 
 if __name__ == "__main__":
