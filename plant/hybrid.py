@@ -268,9 +268,9 @@ class HybridPlant(MujocoPlant):
         more than options.constraint_violation_max_m (evaluated at the start of the last physics step), or
         simulated time not where the step count says (a reset inside MuJoCo). Never raises.
 
-        Every check runs every period, each as one C-level operation on a preallocated array (a dot product
-        of the state snapshot, a byte comparison of MuJoCo's warning counters, a dot product of the
-        equality rows' residuals); the detailed diagnosis (which dof, which warning, which constraint) runs
+        Every check runs every period, all but the time in one compiled call (plant.kernels.step_checks: the
+        state snapshot and its finiteness, MuJoCo's warning counters, the equality rows' residuals against
+        a prefilter); the detailed diagnosis (which dof, which warning, which constraint) runs in Python
         only when a check trips. Inside the control loop the caches are cold and every Python-level
         operation costs a microsecond or more: keep it this way (see tests/bench/bench_plant.py).
         """
