@@ -16,7 +16,7 @@ from tests.oracles import plant_step as oracle
 
 
 def _model(nv: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    joints = "".join(f'<body><joint type="hinge" axis="0 0 1" frictionloss="0.1"/><geom size="0.1"/></body>'
+    joints = "".join('<body><joint type="hinge" axis="0 0 1" frictionloss="0.1"/><geom size="0.1"/></body>'
                      for _ in range(nv))
     m = mujoco.MjModel.from_xml_string(f"<mujoco><worldbody>{joints}</worldbody></mujoco>")
     return m, mujoco.MjData(m)
