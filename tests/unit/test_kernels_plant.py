@@ -27,8 +27,8 @@ def test_the_friction_update_is_the_oracle_and_bit_for_bit_the_former_formula() 
     m, d = _model(12)
     dofs = [0, 2, 3, 7, 8, 11]
     fc = rng.uniform(0.01, 0.2, len(dofs))
-    f = StribeckFriction(m, d, dofs, coulomb=fc, breakaway=fc * rng.uniform(1.0, 2.0, len(dofs)),
-                         stribeck_velocity=rng.uniform(0.005, 0.05, len(dofs)))
+    f = StribeckFriction(m, d, dofs, coulomb=fc.tolist(), breakaway=(fc * rng.uniform(1.0, 2.0, len(dofs))).tolist(),
+                         stribeck_velocity=rng.uniform(0.005, 0.05, len(dofs)).tolist())
     f.set_brake(2, 0.3)
     untouched = [v for v in range(12) if v not in dofs]
     for scale in (0.0, 1e-4, 1e-2, 0.03, 0.3, 10.0):
