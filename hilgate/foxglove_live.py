@@ -31,8 +31,6 @@ import numpy as np
 
 from hilgate.errors import ConfigError, TransportError
 from hilgate.runview import RecordMap, run_info
-from hilgate.telemetry import SampleLayout, SampleRing
-from hilgate.viz_messages import CAN_TOPIC, SCENE_TOPIC, RunEncoder
 
 if TYPE_CHECKING:
     from hilgate.executive import Executive, Fault
@@ -73,6 +71,11 @@ class FoxgloveLiveView:
                  close_timeout_s: float = 2.0, name: str = "hilgate") -> None:
         import foxglove
 
+        # imported when a live view is made: the command line imports this module for its options
+        from hilgate.telemetry import SampleLayout, SampleRing
+        from hilgate.viz_messages import CAN_TOPIC, SCENE_TOPIC, RunEncoder
+
+        self._scene_topic = SCENE_TOPIC
         if rate_hz <= 0.0 or scene_rate_hz < 0.0:
             raise ConfigError(f"foxglove live view: rate_hz (={rate_hz}) must be > 0 and scene_rate_hz "
                               f"(={scene_rate_hz}) >= 0")
@@ -204,7 +207,7 @@ class FoxgloveLiveView:
         every = self.scene_every_cycles
         for i in range(b.n):
             scene = False
-            if every and SCENE_TOPIC in watched:
+            if every and self._scene_topic in watched:
                 slot = int(b.cycle[i]) // every
                 if slot != self._last_scene_slot:
                     self._last_scene_slot = slot

@@ -17,13 +17,15 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hilgate.records import load_run
 from hilgate.runview import RunDirectory, RunDirectoryError, iter_frame_log, read_events
-from hilgate.viz_messages import CAN_TOPIC, RunEncoder
+
+if TYPE_CHECKING:  # the encoders are imported by the export: the command line imports this module for its options
+    from hilgate.viz_messages import RunEncoder
 
 DEFAULT_SCENE_RATE_HZ = 50.0
 FRAME_REORDER_WINDOW = 50_000  # frames.log is drained in batches per bus: order restored within this window
@@ -61,6 +63,7 @@ def export_run_mcap(run_dir: str | Path, *, out: str | Path | None = None, scene
     from mcap.writer import CompressionType, Writer
 
     from hilgate.scene import scene_for_run
+    from hilgate.viz_messages import RunEncoder
 
     rd = RunDirectory.open(run_dir)
     if rd.header is None or not (rd.path / "record.bin").exists():
@@ -167,6 +170,8 @@ def _event_messages(enc: RunEncoder, events: list[dict[str, Any]], rows: np.ndar
 
 
 def _frame_messages(path: Path, result: McapExport) -> Iterator[Message]:
+    from hilgate.viz_messages import CAN_TOPIC, RunEncoder
+
     heap: list[tuple[int, int, bytes]] = []
     encode = RunEncoder.encode_frame
     for i, fr in iter_frame_log(path):
@@ -222,6 +227,8 @@ def _run_dirs(path: Path) -> list[Path]:
 
 
 def _cmd_mcap(args: argparse.Namespace) -> int:
+    from hilgate.viz_messages import CAN_TOPIC
+
     path = Path(args.dir)
     dirs = _run_dirs(path)
     if not dirs:

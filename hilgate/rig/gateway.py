@@ -27,7 +27,6 @@ from hilgate.machines.base import Machine, MachineTask
 from hilgate.recorder import RunRecorder
 from hilgate.records import FieldSpec, FrameLog
 from hilgate.rig.load import machine_of
-from hilgate.telemetry import executive_fields, publisher_from_rig
 
 HookFactory = Callable[[Rig, "RunRecorder | None", Any], "Hooks | None"]
 
@@ -138,7 +137,9 @@ def build_gateway(rig: Rig, buses: Mapping[str, can.BusABC], *, out_dir: Path | 
                                extra_fill=fill)
         hooks.append(recorder)
     telemetry = None
-    if rig.telemetry.enabled:
+    if rig.telemetry.enabled:  # the telemetry stack (Zenoh sessions, codecs) is imported only then
+        from hilgate.telemetry import executive_fields, publisher_from_rig
+
         # the layout's "meta": the machine, and its platform only where it has platforms (the record's header)
         meta = {"rate_hz": rig.executive.rate_hz, "kind": rig.rig.kind,
                 **({"platform": rig.rig.platform} if machine.platforms else {})}
