@@ -174,3 +174,16 @@ def test_every_machine_kind_is_known_to_both_registries_and_an_unknown_one_is_na
         machine("lathe")
     with pytest.raises(ConfigError, match=r"'lathe'"):
         far_side_of("lathe")
+
+
+def test_the_command_lines_parser_imports_only_what_every_command_needs() -> None:
+    """Building the parser (every command's options) imports no simulation, kernels, telemetry stack or
+    Foxglove encoders: those are imported by the commands (and hooks) that use them (fresh interpreter)."""
+    code = ("import sys\n"
+            "from hilgate import cli\n"
+            "cli.build_parser()\n"
+            "heavy = ('drives', 'plant', 'mujoco', 'numba', 'pinocchio', 'zenoh', 'matplotlib', 'hilgate.telemetry',\n"
+            "         'hilgate.viz_messages', 'hilgate.scene', 'hilgate.rig.sim', 'hilgate.compiled')\n"
+            "print(sorted(m for m in sys.modules if m.startswith(heavy)))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["[]"], out.stdout + out.stderr
