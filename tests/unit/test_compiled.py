@@ -112,9 +112,9 @@ def _twice(x: float) -> float:
 
 
 def test_compile_all_freezes_what_is_alive_when_it_loaded_something_new() -> None:
-    gc.unfreeze()
     try:
-        compiled.compile_all(("hilgate.fieldbus.kernels",))
+        compiled.compile_all(("hilgate.fieldbus.kernels",))  # loaded here or before
+        gc.unfreeze()
         compiled.compile_all(("hilgate.fieldbus.kernels",))  # nothing new: nothing frozen
         assert gc.get_freeze_count() == 0
         assert len(_twice.signatures) == 0  # only compiled here
