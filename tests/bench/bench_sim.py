@@ -13,8 +13,10 @@ Reports, from one run each:
   NUMBA_CACHE_DIR), a warm one (the same directory again), and a warm one with the modules' bytecode cached too
   (`warm_bytecode_s`: a private PYTHONPYCACHEPREFIX filled by a run before, as an installed package has its .pyc
   files; `warm_s` compiles every module from source when the environment sets PYTHONDONTWRITEBYTECODE), and the
-  kernels' compile_all time in this process. `--startup-repeats N` measures them N times, alternating between
-  the checkouts with `--baseline`, and reports the medians; `--startup-only` measures nothing else;
+  kernels' compile_all time in this process; each also as CPU seconds (`warm_cpu_s`, ...: user + system time of
+  the process, steadier than the wall time on a shared machine). `--startup-repeats N` measures them N times,
+  alternating between the checkouts with `--baseline`, and reports the medians; `--startup-only` measures
+  nothing else;
 - with `--compare`, the wall time of `hilgate compare --duration D` on 1 worker and on the local cores.
 `--baseline DIR` measures another checkout (e.g. the main branch) the same way in the same sitting, one after
 the other, and prints both columns and their ratio (its own bench_sim.py gives the figures it knows).
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -98,39 +101,54 @@ def _cli(tree: Path, args: list[str], *, drop: tuple[str, ...] = (), **env: str)
 _SIM = ["sim", "--duration", "0.01", "--no-plots", "--quiet"]
 
 
-def _startup_wall(tree: Path, tmp: str, label: str) -> float:
+def _startup_wall(tree: Path, tmp: str, label: str) -> tuple[float, float]:
     """One `hilgate sim --duration 0.01` of `tree` as a new process, its kernel cache in tmp/numba: `cold_s`
     (tmp/numba must not exist yet), `warm_s`, or `warm_bytecode_s` (the bytecode in tmp/pyc: a first run fills
-    it, untimed, when it is not there)."""
-    if label != "warm_bytecode_s":
-        return _cli(tree, [*_SIM, "--out", f"{tmp}/out-{label}"], NUMBA_CACHE_DIR=f"{tmp}/numba")[0]
-    env = {"NUMBA_CACHE_DIR": f"{tmp}/numba", "PYTHONPYCACHEPREFIX": f"{tmp}/pyc"}
-    if not Path(f"{tmp}/pyc").exists():
-        _cli(tree, [*_SIM, "--out", f"{tmp}/out-pyc-fill"], drop=("PYTHONDONTWRITEBYTECODE",), **env)
-    return _cli(tree, [*_SIM, "--out", f"{tmp}/out-{label}"], drop=("PYTHONDONTWRITEBYTECODE",), **env)[0]
+    it, untimed, when it is not there). Returns (wall s, CPU s: user + system of the process; steadier than
+    the wall time on a shared machine)."""
+    drop: tuple[str, ...] = ()
+    env = {"NUMBA_CACHE_DIR": f"{tmp}/numba"}
+    if label == "warm_bytecode_s":
+        drop, env["PYTHONPYCACHEPREFIX"] = ("PYTHONDONTWRITEBYTECODE",), f"{tmp}/pyc"
+        if not Path(f"{tmp}/pyc").exists():
+            _cli(tree, [*_SIM, "--out", f"{tmp}/out-pyc-fill"], drop=drop, **env)
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall, _ = _cli(tree, [*_SIM, "--out", f"{tmp}/out-{label}"], drop=drop, **env)
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 STARTUP_FIGURES = ("cold_s", "warm_s", "warm_bytecode_s")
 
 
+def _cpu_label(label: str) -> str:
+    return label.removesuffix("_s") + "_cpu_s"
+
+
 def startup(tree: Path) -> dict[str, float]:
-    """Wall seconds of `hilgate sim --duration 0.01` as a new process: cold kernel cache, then warm, then warm
-    with the modules' bytecode cached."""
+    """Wall (and CPU) seconds of `hilgate sim --duration 0.01` as a new process: cold kernel cache, then warm,
+    then warm with the modules' bytecode cached."""
+    out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        return {label: _startup_wall(tree, tmp, label) for label in STARTUP_FIGURES}
+        for label in STARTUP_FIGURES:
+            out[label], out[_cpu_label(label)] = _startup_wall(tree, tmp, label)
+    return out
 
 
 def startup_alternating(trees: dict[str, Path], repeats: int) -> dict[str, dict[str, Any]]:
     """The start-up figures of each checkout `repeats` times, each figure alternating between the checkouts
     (cold A, cold B, warm A, warm B, ...: each repetition with its own empty kernel cache): the medians, every
     value, and the load average before and after."""
-    values: dict[str, dict[str, list[float]]] = {name: {k: [] for k in STARTUP_FIGURES} for name in trees}
+    names = [n for label in STARTUP_FIGURES for n in (label, _cpu_label(label))]
+    values: dict[str, dict[str, list[float]]] = {name: {k: [] for k in names} for name in trees}
     load0 = os.getloadavg()
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
             for label in STARTUP_FIGURES:
                 for name, tree in trees.items():
-                    values[name][label].append(_startup_wall(tree, f"{tmp}/{name}", label))
+                    wall, cpu = _startup_wall(tree, f"{tmp}/{name}", label)
+                    values[name][label].append(wall)
+                    values[name][_cpu_label(label)].append(cpu)
     load1 = os.getloadavg()
     out: dict[str, dict[str, Any]] = {}
     for name, vs in values.items():
@@ -208,6 +226,8 @@ FIGURES = [
     ("start-up cold s", ("startup", "cold_s")),
     ("start-up warm s", ("startup", "warm_s")),
     ("start-up warm, bytecode s", ("startup", "warm_bytecode_s")),
+    ("start-up warm CPU s", ("startup", "warm_cpu_s")),
+    ("start-up warm, bytecode CPU s", ("startup", "warm_bytecode_cpu_s")),
     ("compare sequential s", ("compare", "sequential_s")),
     ("compare parallel s", ("compare", "parallel_s")),
 ]
