@@ -98,6 +98,7 @@ os.environ.setdefault("NUMBA_CPU_NAME", "generic")
 
 import numba  # noqa: E402 - after NUMBA_CACHE_DIR is set: numba reads it when it is imported
 import numpy as np  # noqa: E402
+from numba.core import sigutils  # noqa: E402
 
 _CACHE = cache_dir is not None
 
@@ -152,7 +153,14 @@ def compile_all(modules: Sequence[str] | None = None) -> CompileReport:
     for k in todo:
         k.dispatcher.disable_compile(False)
         for sig in k.signatures:
-            k.dispatcher.compile(sig)  # a no-op for a signature compiled (or loaded) already
+            # by its argument types alone: the key under which numba caches a kernel compiled by a call, or as
+            # the callee of another kernel; with the return type the key differs, and a cache filled by those
+            # would miss (and compile again) at the next start
+            args, declared = sigutils.normalize_signature(sig)
+            k.dispatcher.compile(tuple(args))  # a no-op for argument types compiled (or loaded) already
+            got = k.dispatcher.overloads[tuple(args)].signature.return_type
+            if declared is not None and got != declared:
+                raise TypeError(f"kernel {k.name}: declared to return {declared} for {sig!r}, compiles to {got}")
             n += 1
         # from now on a call that matches no signature raises TypeError instead of compiling in a cycle
         k.dispatcher.disable_compile(True)

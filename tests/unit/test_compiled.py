@@ -123,3 +123,18 @@ def test_compile_all_freezes_what_is_alive_when_it_loaded_something_new() -> Non
         assert gc.get_freeze_count() > 0  # the kernels' objects are out of the collector's reach
     finally:
         gc.unfreeze()
+
+
+def test_a_kernel_declared_with_another_return_type_than_it_compiles_to_is_refused() -> None:
+    import numba
+
+    def half(x: float) -> float:
+        return 0.5 * x
+
+    bad = compiled.Kernel(f"{__name__}.half", numba.njit(cache=False)(half), ("int64(float64)",))
+    compiled.REGISTRY.append(bad)
+    try:
+        with pytest.raises(TypeError, match=r"half.*declared to return int64.*compiles to float64"):
+            compiled.compile_all((__name__,))
+    finally:
+        compiled.REGISTRY.remove(bad)
