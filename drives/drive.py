@@ -101,6 +101,10 @@ class DriveParameters:
     initialisation_time_s: float = param(
         0.0, doc="time the drive stays in NOT READY TO SWITCH ON after power-on / reset node (transition 1)",
         unit="s", range=(0.0, 60.0))
+    sync_bank: bool = param(
+        True, doc="the emulator handles the SYNC of a bus whose drives are all in the plain cyclic configuration "
+        "in one loop (drives.bank); frames, counters and the plant's trajectory are the same either way. False = "
+        "the per-node path only (for comparisons); a bus is banked only when every drive on it has it on")
     holding_brake: bool = param(
         True, doc="motor holding brake: engaged whenever the power stage is off (released in OPERATION "
         "ENABLED and while a quick stop / fault reaction ramp or the quick stop hold drives the motor); "

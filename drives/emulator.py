@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 import can
 
+from drives import bank
 from drives.protocol import COB_HEARTBEAT_BASE, COB_TIME, FrameData, Handler
 from drives.schedule import TickSchedule
 from drives.slave import SlaveNode
@@ -280,15 +281,15 @@ class DriveEmulator:
         plan = tuple((handler, d, d.send) for handler, d in targets)
         batched = send_many is not None and all(
             isinstance(d, SlaveNode) and own == bus_send for _, d, own in plan)
+        if batched and bank.bankable(targets):
+            assert send_many is not None
+            return self._bank_fan_out(lane, send_many, bus_send, what, wrong_length,
+                                      bank.members(targets))  # type: ignore[arg-type]
 
         if not batched:
             def fan_out(data: FrameData, now_s: float) -> None:
-                if wrong_length(data, now_s):
+                if not self._starts_cycle(lane, wrong_length, data, now_s):
                     return
-                if lane.sync_seen > self.counters.cycles:  # the next cycle's SYNC: step the set just completed
-                    self._complete_cycles(now_s)
-                lane.sync_seen += 1
-                self._syncs_seen += 1
                 for handler, d in targets:
                     try:
                         handler(data, now_s)
@@ -297,18 +298,34 @@ class DriveEmulator:
 
             return fan_out
 
+        return self._batched(lane, send_many, bus_send, what, wrong_length, plan)
+
+    def _starts_cycle(self, lane: _Lane, wrong_length: Callable[[FrameData, float], bool], data: FrameData,
+                      now_s: float) -> bool:
+        """A SYNC on the lane: False for one of a length no node takes (its nodes had it, it counts for no
+        cycle); else counted, after stepping the set of the lane's last SYNC if it is complete but not yet
+        stepped (across processes: a fast gateway's SYNC arrives during the poll that completed the set: the
+        plant steps first, so that these drives sample the state after it, as in one process)."""
+        if wrong_length(data, now_s):
+            return False
+        if lane.sync_seen > self.counters.cycles:
+            self._complete_cycles(now_s)
+        lane.sync_seen += 1
+        self._syncs_seen += 1
+        return True
+
+    def _batched(self, lane: _Lane, send_many: Callable[[list[can.Message]], None] | None,
+                 bus_send: Callable[[can.Message], None], what: str,
+                 wrong_length: Callable[[FrameData, float], bool],
+                 plan: tuple[tuple[Handler, Node, Callable[[can.Message], None]], ...]) -> Handler:
+        """`_sync_fan_out`'s handler for a bus that takes a batch: each drive's handler with its `send`
+        pointed at the batch."""
         assert send_many is not None
+        starts_cycle = self._starts_cycle
 
         def fan_out_batched(data: FrameData, now_s: float) -> None:
-            if wrong_length(data, now_s):
+            if not starts_cycle(lane, wrong_length, data, now_s):
                 return
-            # A SYNC of the next cycle while the set of this lane's last SYNC is complete but not yet stepped
-            # (across processes: a fast gateway's SYNC arrives during the poll that completed the set): the
-            # plant steps first, so that these drives sample the state after it, as in one process.
-            if lane.sync_seen > self.counters.cycles:
-                self._complete_cycles(now_s)
-            lane.sync_seen += 1
-            self._syncs_seen += 1
             batch: list[can.Message] = []
             collect = batch.append
             marks: list[tuple[Node, int]] = []  # (drive, len(batch) after it): who sent which frames
@@ -336,6 +353,32 @@ class DriveEmulator:
                 self._send_batch(send_many, bus_send, batch, marks)
 
         return fan_out_batched
+
+    def _bank_fan_out(self, lane: _Lane, send_many: Callable[[list[can.Message]], None],
+                      bus_send: Callable[[can.Message], None], what: str,
+                      wrong_length: Callable[[FrameData, float], bool], plan: tuple[bank.Member, ...]) -> Handler:
+        """The SYNC of a bus of `EmulatedDrive`s as `_sync_fan_out`'s batched handler, each drive's step done
+        by `drives.bank.run` (the per-node handler for a drive not in the plain configuration); while every
+        drive's `send` is its own. A replaced `send` makes that SYNC take the batched per-node path."""
+        per_node = self._batched(lane, send_many, bus_send, what, wrong_length,
+                                 tuple((handler, d, own) for handler, d, own, *_ in plan))
+        run = bank.run
+        starts_cycle = self._starts_cycle
+
+        def fan_out_bank(data: FrameData, now_s: float) -> None:
+            for _, d, own_send, *_ in plan:
+                if d.send is not own_send:
+                    per_node(data, now_s)
+                    return
+            if not starts_cycle(lane, wrong_length, data, now_s):
+                return
+            batch: list[can.Message] = []
+            marks: list[tuple[Node, int]] = []
+            run(plan, data, now_s, batch.append, batch, marks, self._handler_failed, what)
+            if batch:
+                self._send_batch(send_many, bus_send, batch, marks)
+
+        return fan_out_bank
 
     def _send_batch(self, send_many: Callable[[list[can.Message]], None], send: Callable[[can.Message], None],
                     batch: list[can.Message], marks: list[tuple[Node, int]]) -> None:

@@ -62,6 +62,25 @@ class _TxMessage(can.Message):
 _new_object = object.__new__
 
 
+def new_tx_message(cob_id: int, data: bytes, fd: bool) -> can.Message:
+    """The frame a node sends: every slot set - what `can.Message(arbitration_id=cob_id, data=data,
+    is_extended_id=False, is_fd=fd, bitrate_switch=fd)` holds, `is_rx` False - without the class call."""
+    msg = _new_object(_TxMessage)
+    msg.timestamp = 0.0
+    msg.arbitration_id = cob_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.is_fd = fd
+    msg.is_rx = False
+    msg.bitrate_switch = fd
+    msg.error_state_indicator = False
+    msg.data = bytearray(data)
+    msg.dlc = len(data)
+    return msg
+
+
 @dataclass(slots=True)
 class SlaveCounters:
     """Frames and events of one node (plain ints; the hot path increments attributes)."""
@@ -455,25 +474,10 @@ class SlaveNode:
         self._send_frame(cob_id, data, self.fd)
 
     def _send_frame(self, cob_id: int, data: bytes, fd: bool) -> None:
-        """Send one standard-id data frame through `send` (looked up now: the emulator may point it at a
-        batch); a failed send is counted in send_errors, never raised. The message has every slot set - what
-        `can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd)`
-        holds, `is_rx` False - without the class call."""
-        msg = _new_object(_TxMessage)
-        msg.timestamp = 0.0
-        msg.arbitration_id = cob_id
-        msg.is_extended_id = False
-        msg.is_remote_frame = False
-        msg.is_error_frame = False
-        msg.channel = None
-        msg.is_fd = fd
-        msg.is_rx = False
-        msg.bitrate_switch = fd
-        msg.error_state_indicator = False
-        msg.data = bytearray(data)
-        msg.dlc = len(data)
+        """Send one standard-id data frame (`new_tx_message`) through `send` (looked up now: the emulator may
+        point it at a batch); a failed send is counted in send_errors, never raised."""
         try:
-            self.send(msg)
+            self.send(new_tx_message(cob_id, data, fd))
         except _SEND_ERRORS:
             self.counters.send_errors += 1
 

@@ -83,11 +83,13 @@ class SyncConsumer:
     node's tick once `deadline_s` has come, `reset` / `stop` from NMT, the SDO writers of 0x1005 and 0x1006.
     Outputs: `deadline_s` (when SYNC is lost if none comes; inf while not watched: an emulator reads it
     beside the node's `tick_due_s`), connection lost / restored (EMCY 0x8100) to the node, the synchronous
-    step of the node's profile and PDO engine.
+    step of the node's profile and PDO engine. Read by `drives.bank` (which does this step for a plain node):
+    `length`, `length_error` (a wrong SYNC length is being signalled), `lost` (a lost SYNC is being signalled),
+    `timeout_s` (the watch's period; inf: not watched).
     """
 
-    __slots__ = ("_node", "_od", "cob_id", "length", "deadline_s", "_timeout_s", "_timeout_periods", "_lost",
-                 "_length_error")
+    __slots__ = ("_node", "_od", "cob_id", "length", "deadline_s", "timeout_s", "_timeout_periods", "lost",
+                 "length_error")
 
     def __init__(self, node: _Node, *, timeout_periods: float | None) -> None:
         self._node = node
@@ -97,10 +99,10 @@ class SyncConsumer:
         # the data length of a SYNC: 1 (the counter) when 0x1019 (synchronous counter overflow value) is 2..240,
         # else 0 (CiA-301 7.2.5); a SYNC of another length is not processed (EMCY 0x8240 while it lasts)
         self.length = 0
-        self._length_error = False
-        self._timeout_s = math.inf
+        self.length_error = False
+        self.timeout_s = math.inf
         self.deadline_s = math.inf
-        self._lost = False
+        self.lost = False
 
     def install_hooks(self) -> None:
         self._node.hook(0x1005, 0, writer=self._write_cob_id)
@@ -108,7 +110,7 @@ class SyncConsumer:
 
     def reset(self, now_s: float) -> None:
         """After a reset: the COB-ID and the period from the dictionary, not watching until the first SYNC."""
-        self._lost = False
+        self.lost = False
         self.deadline_s = math.inf
         self._configure(now_s)
 
@@ -123,16 +125,16 @@ class SyncConsumer:
         period_us = int(od.get(0x1006, 0)) if (0x1006, 0) in od else 0
         self._node._cycle_period_changed(period_us * 1e-6)
         periods = self._timeout_periods
-        self._timeout_s = period_us * 1e-6 * periods - EPS_S if period_us and periods is not None else math.inf
+        self.timeout_s = period_us * 1e-6 * periods - EPS_S if period_us and periods is not None else math.inf
         if self.deadline_s != math.inf:  # watching: from now on with the new period
-            self.deadline_s = now_s + self._timeout_s
+            self.deadline_s = now_s + self.timeout_s
             self._node.schedule.poke = True
 
     def on_sync(self, data: FrameData, now_s: float) -> None:
         """A SYNC (inside the cycle): counted and watched; in OPERATIONAL the synchronous step."""
         node = self._node
         counters = node.counters
-        if (len(data) != self.length or self._length_error) and self._wrong_length(len(data)):
+        if (len(data) != self.length or self.length_error) and self._wrong_length(len(data)):
             return  # not processed
         node.now_s = now_s
         nmt = node.nmt_state
@@ -140,13 +142,13 @@ class SyncConsumer:
             counters.ignored += 1
             return
         counters.sync_rx += 1
-        deadline_s = now_s + self._timeout_s
+        deadline_s = now_s + self.timeout_s
         earlier = deadline_s < self.deadline_s  # (the watch starts)
         self.deadline_s = deadline_s
         if earlier:
             node.schedule.poke = True
-        if self._lost:
-            self._lost = False
+        if self.lost:
+            self.lost = False
             node._connection_restored(EmcyCode.COMMUNICATION, now_s)
         if nmt is not _OPERATIONAL:
             return
@@ -160,11 +162,11 @@ class SyncConsumer:
         signalled once, EMCY 0x8240 (counted malformed: True); the right length clears the error."""
         emcy = self._node.emcy
         if n == self.length:
-            self._length_error = False
+            self.length_error = False
             emcy.clear((EmcyCode.SYNC_LENGTH,))
             return False
         self._node.counters.malformed += 1
-        self._length_error = True
+        self.length_error = True
         if EmcyCode.SYNC_LENGTH not in emcy.active_errors:
             emcy.signal(EmcyCode.SYNC_LENGTH)
         return True
@@ -173,7 +175,7 @@ class SyncConsumer:
         """SYNC is lost when its deadline has come (an event; watching restarts with the next SYNC)."""
         if now_s >= self.deadline_s:
             self.deadline_s = math.inf
-            self._lost = True
+            self.lost = True
             self._node._connection_lost(EmcyCode.COMMUNICATION, now_s)
 
     # -- writers: 0 (accepted; the dictionary then stores the value) or an abort code -----------------------
