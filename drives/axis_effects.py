@@ -4,9 +4,10 @@ current loop, motor torque, SYNC jitter.
 `EffectsServoAxis` is `drives.axis.ServoAxis` with what a real servo drive and its motor put between the
 CANopen objects and the plant (each a field of `drives.drive.DriveParameters`, with its source; each off
 exactly at its `IDEAL_DRIVE` value). Like the ideal axis it decides nothing of the state machine, sends no
-frame, reads no clock (time is its drive's `now_s`) and never raises for a failing load. `sample` and
-`follow_target_sync` run on every SYNC of every drive: locals, no enum and no numpy in them (random numbers
-come from blocks drawn ahead).
+frame, reads no clock (time is its drive's `now_s`) and never raises for a failing load. Its numerics are the
+kernels of `drives.axis_kernels` (the one implementation of each formula; the state of the axis is one row of
+float64, `ST`, which the attributes below read and write, so that the bank of a bus (`drives.bank`) steps it in
+place with the other axes of the bus); random numbers come from blocks drawn ahead.
 
 The model, per SYNC k (period T from 0x1006, the instant kT where the plant has its state):
 
@@ -48,14 +49,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from drives import axis_kernels as K
 from drives.axis import ServoAxis
 from drives.load import AxisLoad
+from hilgate.compiled import compile_all
 
 _TWO_PI = 2.0 * math.pi
-_QUADRATURE_COUNTS = 4  # counts per signal cycle of a quadrature encoder (the cyclic error's period)
-_BLOCK = 2048  # random numbers drawn at a time
-_sin = math.sin
-_exp = math.exp
+_BLOCK = K.BLOCK
 
 
 class EffectParameters(Protocol):
@@ -111,87 +111,72 @@ class _Clock(Protocol):
     now_s: float
 
 
+class _Field:
+    """An attribute of the axis held in its state row (`EffectsServoAxis.rows`: column `column` of ST)."""
+
+    __slots__ = ("column",)
+
+    def __init__(self, column: int) -> None:
+        self.column = column
+
+    def __get__(self, axis: Any, owner: type | None = None) -> Any:
+        if axis is None:
+            return self
+        return axis.rows[0].item(0, self.column)
+
+    def __set__(self, axis: Any, value: float) -> None:
+        axis.rows[0][0, self.column] = value
+
+
 class _Block:
-    """Random numbers of one stream, drawn `_BLOCK` at a time: the per-SYNC code reads `values[next]` (and
-    `derived[next]`, a function of it computed for the block at once) and advances `next`, calling `refill()`
-    (which returns the new index, 0) when it reaches `_BLOCK`."""
+    """Random numbers of one stream of an axis, drawn `_BLOCK` at a time into row 0 of the axis's `values`
+    array (and `derived`, a function of them, beside it), read at the index in column `column` of its state
+    row: `refill()` draws the next block when the index has reached `_BLOCK` (the kernels report it), `take()`
+    reads one (outside the synchronous step)."""
 
-    __slots__ = ("_draw", "_derive", "values", "derived", "next")
+    __slots__ = ("_axis", "_draw", "_derive", "_values", "_derived", "_column")
 
-    def __init__(self, draw: Callable[[int], Any], derive: Callable[[Any], Any] | None = None) -> None:
+    def __init__(self, axis: EffectsServoAxis, draw: Callable[[int], Any], values: int, column: int,
+                 derive: Callable[[Any], Any] | None = None, derived: int = 0) -> None:
+        self._axis = axis
         self._draw = draw
-        self._derive = derive  # (a function of the drawn array, kept beside it in `derived`)
-        self.values: list[float] = []
-        self.derived: list[float] = []
-        self.next = _BLOCK
+        self._derive = derive
+        self._values = values  # index of the values array in `axis.rows`
+        self._derived = derived
+        self._column = column
+        self._fill()
 
-    def refill(self) -> int:
+    def _fill(self) -> None:
+        rows = self._axis.rows
         drawn = self._draw(_BLOCK)
-        self.values = drawn.tolist()
+        rows[self._values][0, :] = drawn
         if self._derive is not None:
-            self.derived = self._derive(drawn).tolist()
-        self.next = 0
-        return 0
+            rows[self._derived][0, :] = self._derive(drawn)
+        rows[0][0, self._column] = 0.0
+
+    def refill(self) -> None:
+        """The next block, if this one is used up."""
+        if self._axis.rows[0].item(0, self._column) >= _BLOCK:
+            self._fill()
 
     def take(self) -> float:
-        i = self.next
-        if i >= _BLOCK:
-            i = self.refill()
-        self.next = i + 1
-        return self.values[i]
+        rows = self._axis.rows
+        i = int(rows[0].item(0, self._column))
+        value: float = rows[self._values].item(0, i)
+        rows[0][0, self._column] = i + 1
+        self.refill()
+        return value
 
 
 def _stream(seed: int, node_id: int, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(node_id), stream]))
 
 
-# -- the per-SYNC numerics as pure functions of floats (no object, no allocation but the returned tuple), so
-#    that a compiled core can take them over as they are -------------------------------------------------------
-def current_loop_profile(delay_s: float, period_s: float, tau_s: float) -> tuple[float, float, float, float, float]:
-    """The current loop over one period T (> 0) whose reference changes from r0 to r after the delay d (clipped
-    to T), from the current i0 at its start, as a first-order lag of time constant tau (0 = none):
-    i(d) = r0 + (i0 - r0) a, i(T) = r + (i(d) - r) b, mean over T = r + (r0 - r) share + (i0 - r0) ca
-    + (i(d) - r) cb. Returns (a, b, ca, cb, share)."""
-    delay = delay_s if delay_s < period_s else period_s
-    share = delay / period_s
-    if tau_s > 0.0:
-        a = _exp(-delay / tau_s)
-        b = _exp(-(period_s - delay) / tau_s)
-        k = tau_s / period_s
-        return a, b, (1.0 - a) * k, (1.0 - b) * k, share
-    # no lag: the reference steps at the delay
-    return (1.0 if delay == 0.0 else 0.0), (1.0 if delay >= period_s else 0.0), 0.0, 0.0, share
-
-
-def motor_torque(current_nm: float, theta: float, kt_factor: float, rip: float, rip_order: float,
-                 rip_phase: float, cog: float, cog_order: float, cog_phase: float, peak_nm: float) -> float:
-    """The motor's torque for a current (N*m at the nominal Kt) at rotor angle theta (NaN: no ripple, no
-    cogging): current x Kt_true/Kt x (1 + rip sin(rip_order theta + rip_phase)) + cog sin(cog_order theta +
-    cog_phase), clipped to +-peak."""
-    tau = current_nm * kt_factor
-    if theta == theta:
-        if rip:
-            tau *= 1.0 + rip * _sin(rip_order * theta + rip_phase)
-        if cog:
-            tau += cog * _sin(cog_order * theta + cog_phase)
-    return peak_nm if tau > peak_nm else (-peak_nm if tau < -peak_nm else tau)
-
-
-def estimate_step(v: float, last_counts: int, last_t: float, counts: int, now: float, period_s: float,
-                  alpha: float, filter_w: float, at_sync: bool) -> tuple[float, bool]:
-    """One sample of the velocity estimator (counts/s) after a primed one: at a SYNC one period later (0.5-1.5
-    periods) the low-pass on the difference over the period (alpha of the period); else, more than 1.5
-    periods (or, off a SYNC, any time > 0) later, over the time that passed. Returns (estimate, whether the
-    sample was taken: a second sample within half a period, or at no time, takes none)."""
-    gap = now - last_t
-    if period_s > 0.0 and gap < 1.5 * period_s and at_sync:
-        if gap >= 0.5 * period_s:
-            return v + alpha * ((counts - last_counts) / period_s - v), True
-        return v, False
-    if gap > 0.0:
-        a = 1.0 - _exp(-filter_w * gap)
-        return v + a * ((counts - last_counts) / gap - v), True
-    return v, False
+def new_rows(n: int) -> tuple[np.ndarray, ...]:
+    """Arrays for n axes: (state ST, noise block, jitter block, jitter's current-loop factor block, inputs IN,
+    outputs OUT), each n rows."""
+    return (np.zeros((n, K.ST_SIZE)), np.zeros((n, _BLOCK)), np.zeros((n, _BLOCK)), np.zeros((n, _BLOCK)),
+            np.zeros((n, K.IN_SIZE)), np.zeros((n, K.OUT_SIZE)))
 
 
 class EffectsServoAxis(ServoAxis):
@@ -201,23 +186,67 @@ class EffectsServoAxis(ServoAxis):
     tick being handled), `node_id` (mixed into the seed) and `params` (`EffectParameters`). Outputs also:
     `kt_factor` (the motor's true / nominal torque constant), `velocity_estimate_rad_s`, `sync_offset_s` (this
     SYNC's jitter). Inside the cycle: `sample`, `follow_target_sync`, `follow_target`, `set_torque`,
-    `set_torque_off`, `braking_torque`, `velocity`.
+    `set_torque_off`, `braking_torque`, `velocity`. `rows` (state, noise, jitter, jitter factor: one row each)
+    is where the numeric state is; `move_rows` puts it into rows of a bank's arrays (`drives.bank`), and
+    `finish_sample` / `finish_follow` turn a kernel's output row into the process values.
     """
 
-    __slots__ = (
-        # the per-SYNC values first, in the order a SYNC uses them
-        "_cyc_amp", "_cyc_phase", "_noise", "_jitter", "_jitter_s", "_estimating", "_est_t",
-        "_est_counts", "_est_v", "_gap_lo", "_gap_hi", "_alpha", "_inv_period", "_period_s", "_cl_i0", "_cl_r0",
-        "_cl_i1", "_cl_r1", "_theta_mid", "_delta_s", "_limit_nm", "_dynamic", "_profile_fixed", "_delay_s",
-        "_half_period", "kt_factor", "_rip", "_rip_order", "_rip_phase", "_cog", "_cog_order", "_cog_phase",
-        "_peak_nm", "_tau_s", "_delta_exp", "_a_delay", "_exp_period", "_tau_k", "_sync_t",
-        # the others
-        "_filter_w", "_i_limit_nm", "_est_primed", "_noise_sigma", "_cycle_period_s",
-    )
+    __slots__ = ("rows", "_io", "_noise", "_jitter", "_jitter_s", "_i_limit_nm", "_noise_sigma")
+
+    # the state the kernels work on (ST), ServoAxis's part of it included
+    counts_per_rad = _Field(K.CPR)
+    permille_to_nm = _Field(K.PERMILLE_TO_NM)
+    nm_to_permille = _Field(K.NM_TO_PERMILLE)
+    _held_angle = _Field(K.HELD_ANGLE)
+    _held_velocity = _Field(K.HELD_VELOCITY)
+    _held_t = _Field(K.HELD_T)
+    _hold_s = _Field(K.HOLD_S)
+    _cyc_amp = _Field(K.CYC_AMP)
+    _cyc_phase = _Field(K.CYC_PHASE)
+    _tau_s = _Field(K.TAU_S)
+    _estimating = _Field(K.ESTIMATING)
+    _cycle_period_s = _Field(K.CYCLE_PERIOD)
+    _filter_w = _Field(K.FILTER_W)
+    _delay_s = _Field(K.DELAY_S)
+    _dynamic = _Field(K.DYNAMIC)
+    _limit_nm = _Field(K.LIMIT_NM)
+    kt_factor = _Field(K.KT)
+    _rip = _Field(K.RIP)
+    _rip_order = _Field(K.RIP_ORDER)
+    _rip_phase = _Field(K.RIP_PHASE)
+    _cog = _Field(K.COG)
+    _cog_order = _Field(K.COG_ORDER)
+    _cog_phase = _Field(K.COG_PHASE)
+    _peak_nm = _Field(K.PEAK)
+    _period_s = _Field(K.PERIOD)
+    _inv_period = _Field(K.INV_PERIOD)
+    _half_period = _Field(K.HALF_PERIOD)
+    _gap_lo = _Field(K.GAP_LO)
+    _gap_hi = _Field(K.GAP_HI)
+    _alpha = _Field(K.ALPHA)
+    _a_delay = _Field(K.A_DELAY)
+    _exp_period = _Field(K.EXP_PERIOD)
+    _tau_k = _Field(K.TAU_K)
+    _sync_t = _Field(K.SYNC_T)
+    _est_t = _Field(K.EST_T)
+    _est_counts = _Field(K.EST_COUNTS)
+    _est_v = _Field(K.EST_V)
+    _est_primed = _Field(K.EST_PRIMED)
+    _cl_i0 = _Field(K.CL_I0)
+    _cl_r0 = _Field(K.CL_R0)
+    _cl_i1 = _Field(K.CL_I1)
+    _cl_r1 = _Field(K.CL_R1)
+    _theta_mid = _Field(K.THETA_MID)
+    _delta_s = _Field(K.DELTA_S)
+    _delta_exp = _Field(K.DELTA_EXP)
 
     def __init__(self, load: AxisLoad, counters: Any, *, counts_per_turn: int, peak_torque_nm: float,
                  braking_damping_nms: float, standstill_velocity_rad_s: float, braking_integral_per_s: float,
                  clock: _Clock, node_id: int, params: EffectParameters) -> None:
+        compile_all(("drives.axis_kernels",))  # (once: every kernel ready before any cycle)
+        st, noise, jitter, jitter_exp, inputs, outputs = new_rows(1)
+        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (st, noise, jitter, jitter_exp)
+        self._io = (inputs, outputs)  # (the per-node calls' own IN / OUT rows)
         super().__init__(load, counters, counts_per_turn=counts_per_turn, peak_torque_nm=peak_torque_nm,
                          braking_damping_nms=braking_damping_nms,
                          standstill_velocity_rad_s=standstill_velocity_rad_s,
@@ -230,7 +259,8 @@ class EffectsServoAxis(ServoAxis):
         self._noise_sigma = float(p.encoder_noise_counts)
         sigma = self._noise_sigma
         noise_rng = _stream(p.effects_seed, node_id, 1)
-        self._noise = _Block(lambda n: noise_rng.standard_normal(n) * sigma) if sigma > 0.0 else None
+        self._noise = (_Block(self, lambda n: noise_rng.standard_normal(n) * sigma, 1, K.NOISE_NEXT)
+                       if sigma > 0.0 else None)
         jitter_rng = _stream(p.effects_seed, node_id, 2)
         self._jitter_s = float(p.sync_jitter_s)
         jitter = self._jitter_s
@@ -238,8 +268,10 @@ class EffectsServoAxis(ServoAxis):
         self._tau_s = 1.0 / (_TWO_PI * bandwidth) if bandwidth > 0.0 else 0.0
         tau = self._tau_s
         # the jitter delta and, beside it, exp(-delta / tau): the current loop's factor of this SYNC's delay
-        self._jitter = _Block(lambda n: jitter_rng.uniform(0.0, jitter, n),
-                              (lambda d: np.exp(-d / tau)) if tau > 0.0 else None) if jitter > 0.0 else None
+        self._jitter = _Block(self, lambda n: jitter_rng.uniform(0.0, jitter, n), 2, K.JITTER_NEXT,
+                              (lambda d: np.exp(-d / tau)) if tau > 0.0 else None, 3) if jitter > 0.0 else None
+        st[0, K.NOISE_ON] = 1.0 if self._noise is not None else 0.0
+        st[0, K.JITTER_ON] = 1.0 if self._jitter is not None else 0.0
         # velocity estimator
         self._estimating = bool(p.velocity_from_positions)
         self._filter_w = _TWO_PI * float(p.velocity_filter_hz)
@@ -259,16 +291,23 @@ class EffectsServoAxis(ServoAxis):
         self._peak_nm = float(peak_torque_nm)
         self._limit_nm = 0.0
         self._cycle_period_s = 0.0
-        self._period_s = 0.0
-        self._inv_period = 0.0
-        self._half_period = 0.0
-        self._alpha = 0.0
-        self._profile_fixed = (1.0, 0.0, 0.0, 0.0, 0.0)
+        self._set_period(0.0)
         self._delta_exp = 1.0
-        self._a_delay = self._exp_period = self._tau_k = 0.0
-        self._gap_lo = math.inf
-        self._gap_hi = 0.0
         self.reset_effects()
+
+    def move_rows(self, rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """Hold the numeric state in `rows` from now on (one row each of a bank's state, noise, jitter and
+        jitter factor arrays: views), with what it holds now."""
+        for new, old in zip(rows, self.rows, strict=True):
+            new[...] = old
+        self.rows = rows
+
+    def refill_blocks(self) -> None:
+        """The random blocks a kernel used up, drawn again (before the next kernel call)."""
+        if self._noise is not None:
+            self._noise.refill()
+        if self._jitter is not None:
+            self._jitter.refill()
 
     # ======================================================================================================
     # settings (outside the cycle)
@@ -293,23 +332,7 @@ class EffectsServoAxis(ServoAxis):
 
     def _set_period(self, period_s: float) -> None:
         """The period in use (0x1006, or measured; 0 = none yet) and its constants."""
-        self._period_s = period_s
-        self._hold_s = 1.5 * period_s if period_s > 0.0 else 0.0
-        if period_s <= 0.0:
-            self._inv_period = self._half_period = self._alpha = 0.0
-            self._profile_fixed = (1.0, 0.0, 0.0, 0.0, 0.0)
-            self._gap_lo, self._gap_hi = math.inf, 0.0  # (every estimator sample over the time it measures)
-            return
-        self._inv_period = 1.0 / period_s
-        self._half_period = 0.5 * period_s
-        self._gap_lo, self._gap_hi = 0.5 * period_s, 1.5 * period_s
-        self._alpha = 1.0 - _exp(-self._filter_w * period_s)
-        self._profile_fixed = current_loop_profile(self._delay_s, period_s, self._tau_s)
-        # with a jitter delta: a(delay + delta) = a(delay) exp(-delta / tau), b = exp(-T / tau) / a
-        tau = self._tau_s
-        self._a_delay = _exp(-self._delay_s / tau) if tau > 0.0 else 0.0
-        self._exp_period = _exp(-period_s / tau) if tau > 0.0 else 0.0
-        self._tau_k = tau / period_s
+        K.set_period(self.rows[0], period_s)
 
     def set_torque_scale(self, rated_torque_mnm: int, max_torque_permille: int) -> None:
         super().set_torque_scale(rated_torque_mnm, max_torque_permille)
@@ -332,132 +355,40 @@ class EffectsServoAxis(ServoAxis):
     def sample(self) -> bool:
         """The SYNC's input step: position actual latched at the SYNC (with its jitter), the velocity estimate
         stepped; the current loop's last period committed. False (the values kept) for a failing load."""
+        inputs, out = self._io
         try:
             angle, velocity = self.load_read()
-            cpr = self.counts_per_rad
-            x = angle * cpr
-            amp = self._cyc_amp
-            if amp:
-                x += amp * _sin(1.5707963267948966 * x + self._cyc_phase)
-            block = self._noise
-            if block is not None:
-                i = block.next
-                if i >= _BLOCK:
-                    i = block.refill()
-                x += block.values[i]
-                block.next = i + 1
-            counts = round(x)
-            block = self._jitter
-            if block is not None:
-                i = block.next
-                if i >= _BLOCK:
-                    i = block.refill()
-                delta = block.values[i]
-                if self._tau_s > 0.0:
-                    self._delta_exp = block.derived[i]
-                block.next = i + 1
-                position = round(x + velocity * delta * cpr)
-            else:
-                delta = 0.0
-                position = counts
-            if velocity - velocity != 0.0:  # NaN / inf: the load failed
-                return False
-        except Exception:  # NaN/inf (ValueError, OverflowError) or a failing load
+            inputs[0, K.IN_ANGLE] = angle
+            inputs[0, K.IN_VELOCITY] = velocity
+        except Exception:  # a failing load (or one that returns no pair of numbers)
             return False
-        # the current loop's period that ends here is the one the next output step starts from
-        self._cl_i0 = self._cl_i1
-        self._cl_r0 = self._cl_r1
-        self._theta_mid = angle + velocity * self._half_period
-        self._delta_s = delta
-        if self._estimating:
-            now = self._clock.now_s
-            if self._cycle_period_s == 0.0:
-                self._measure_period(now)
-            gap = now - self._est_t
-            if self._gap_lo <= gap < self._gap_hi:  # (the usual case: one period since the last sample)
-                v = self._est_v
-                v += self._alpha * ((counts - self._est_counts) * self._inv_period - v)
-                self._est_v = v
-                self._est_counts = counts
-                self._est_t = now
-            else:
-                self._step_estimate(counts, now, True)
-                v = self._est_v
-            speed = round(v)
-        else:  # (the braking loop holds the true state of the SYNC: `ServoAxis.state`)
-            now = self._clock.now_s
-            if self._cycle_period_s == 0.0:
-                self._measure_period(now)
-            speed = round(velocity * cpr)
-            self._held_angle = angle
-            self._held_velocity = velocity
-            self._held_t = now
-        self.store_actuals(position, speed)
+        inputs[0, K.IN_READ_OK] = 1.0
+        st, noise, jitter, jitter_exp = self.rows
+        if K.sample_rows(st, inputs, float(self._clock.now_s), noise, jitter, jitter_exp, out):
+            self.refill_blocks()
+        return self.finish_sample(out[0].tolist())
+
+    def finish_sample(self, out: list[float]) -> bool:
+        """A sample kernel's output row (OUT): position and velocity actual; False when the sample failed."""
+        if out[K.OUT_STATUS]:
+            return False
+        self.store_actuals(int(out[K.OUT_POSITION]), int(out[K.OUT_SPEED]))
         return True
-
-    def _step_estimate(self, counts: int, now: float, at_sync: bool) -> None:
-        """One sample of the velocity estimator (`estimate_step`; the first one only primes it)."""
-        if self._est_primed:
-            v, taken = estimate_step(self._est_v, self._est_counts, self._est_t, counts, now, self._period_s,
-                                     self._alpha, self._filter_w, at_sync)
-            if not taken:
-                return
-            self._est_v = v
-        self._est_primed = True
-        self._est_counts = counts
-        self._est_t = now
-
-    def _measure_period(self, now: float) -> None:
-        """0x1006 is not set: the period is the time since the last SYNC (its constants recomputed when it
-        changes by more than rounding)."""
-        gap = now - self._sync_t
-        self._sync_t = now
-        if 0.0 < gap < math.inf and abs(gap - self._period_s) > 1e-9 * gap:
-            self._set_period(gap)
 
     def follow_target_sync(self) -> None:
         """The SYNC's output step in cyclic synchronous torque: the target torque through the current loop over
         the coming period, the motor's torque on the load; statusword pattern and torque actual with it."""
-        target = self.target_torque
-        r = target * self.permille_to_nm
-        limit = self._limit_nm
-        if -limit <= r <= limit:
-            self.statusword = self.sw_following
-            clipped = False
-        else:
-            r = limit if r > 0.0 else -limit
-            self.statusword = self.sw_limited
-            clipped = True
-        if self._dynamic and self._period_s > 0.0:
-            i0 = self._cl_i0
-            r0 = self._cl_r0
-            delta = self._delta_s
-            if delta:  # this SYNC's own delay: `current_loop_profile(delay + delta)`, its exp drawn ahead
-                d = self._delay_s + delta
-                a = self._a_delay * self._delta_exp
-                if d < self._period_s and a > 1e-300:
-                    b = self._exp_period / a
-                    k = self._tau_k
-                    ca = (1.0 - a) * k
-                    cb = (1.0 - b) * k
-                    share = d * self._inv_period
-                else:  # (no lag, or a delay beyond the period)
-                    a, b, ca, cb, share = current_loop_profile(d, self._period_s, self._tau_s)
-            else:
-                a, b, ca, cb, share = self._profile_fixed
-            i_d = r0 + (i0 - r0) * a  # the current when the new reference takes over
-            self._cl_i1 = r + (i_d - r) * b
-            mean = r + (r0 - r) * share + (i0 - r0) * ca + (i_d - r) * cb
-            permille = round(mean * self.nm_to_permille)
-            self.torque_actual = 32767 if permille > 32767 else (-32768 if permille < -32768 else permille)
-        else:
-            mean = r
-            self._cl_i1 = r
-            self.torque_actual = self.permille(r) if clipped else target
-        self._cl_r1 = r
-        torque = motor_torque(mean, self._theta_mid, self.kt_factor, self._rip, self._rip_order, self._rip_phase,
-                              self._cog, self._cog_order, self._cog_phase, self._peak_nm)
-        self.apply_torque(torque)
+        inputs, out = self._io
+        inputs[0, K.IN_TARGET] = self.target_torque
+        inputs[0, K.IN_FOLLOW] = 1.0
+        K.follow_rows(self.rows[0], inputs, out)
+        self.finish_follow(out[0].tolist())
+
+    def finish_follow(self, out: list[float]) -> None:
+        """A follow kernel's output row (OUT): statusword pattern, torque actual, the torque on the load."""
+        self.statusword = self.sw_limited if out[K.OUT_LIMITED] else self.sw_following
+        self.torque_actual = int(out[K.OUT_TORQUE_ACTUAL])
+        self.apply_torque(out[K.OUT_TORQUE])
 
     # ======================================================================================================
     # outside the synchronous step
@@ -467,12 +398,11 @@ class EffectsServoAxis(ServoAxis):
         the estimate (or the load's, not estimating). The estimator and the current loop are not stepped."""
         try:
             angle, velocity = self.load_read()
-            cpr = self.counts_per_rad
-            x = angle * cpr
-            if self._cyc_amp:
-                x += self._cyc_amp * _sin(1.5707963267948966 * x + self._cyc_phase)
+            counted, x = K.encoder(self.rows[0], float(angle))
+            if not counted:
+                return False
             position = round(x)
-            speed = round(self._est_v) if self._estimating else round(velocity * cpr)
+            speed = round(self._est_v) if self._estimating else round(velocity * self.counts_per_rad)
             if velocity - velocity != 0.0:
                 return False
         except Exception:
@@ -512,9 +442,7 @@ class EffectsServoAxis(ServoAxis):
             theta = float(self.load_read()[0])
         except Exception:
             theta = self._theta_mid
-        tau_nm = motor_torque(current_nm, theta, self.kt_factor, self._rip, self._rip_order, self._rip_phase,
-                              self._cog, self._cog_order, self._cog_phase, self._peak_nm)
-        self.apply_torque(tau_nm)
+        self.apply_torque(K.motor_torque(self.rows[0], current_nm, theta))
 
     # -- the braking loops on the drive's own estimate ------------------------------------------------------
     def _tick_sample(self) -> None:
@@ -524,16 +452,15 @@ class EffectsServoAxis(ServoAxis):
         if self._est_primed and not now - self._est_t >= 1.5 * self._period_s:
             return
         try:
-            angle = float(self.load_read()[0])
-            x = angle * self.counts_per_rad
-            if self._cyc_amp:
-                x += self._cyc_amp * _sin(1.5707963267948966 * x + self._cyc_phase)
+            counted, x = K.encoder(self.rows[0], float(self.load_read()[0]))
+            if not counted:
+                return
             if self._noise is not None:
                 x += self._noise.take()
             counts = round(x)
         except Exception:  # a broken load: the estimate stays
             return
-        self._step_estimate(counts, now, False)
+        K.tick_estimate(self.rows[0], float(counts), float(now))
 
     def velocity(self) -> float:
         """The drive's velocity estimate (rad/s), or the load's when not estimating; NaN when the load fails."""

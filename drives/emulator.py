@@ -361,12 +361,13 @@ class DriveEmulator:
         by `drives.bank.run` (the per-node handler for a drive not in the plain configuration); while every
         drive's `send` is its own. A replaced `send` makes that SYNC take the batched per-node path."""
         per_node = self._batched(lane, send_many, bus_send, what, wrong_length,
-                                 tuple((handler, d, own) for handler, d, own, *_ in plan))
+                                 tuple((m[0], m[1], m[2]) for m in plan))
         run = bank.run
         starts_cycle = self._starts_cycle
+        sends = tuple((m[1], m[2]) for m in plan)  # (drive, its own send)
 
         def fan_out_bank(data: FrameData, now_s: float) -> None:
-            for _, d, own_send, *_ in plan:
+            for d, own_send in sends:
                 if d.send is not own_send:
                     per_node(data, now_s)
                     return

@@ -19,7 +19,8 @@ from hypothesis import strategies as st
 
 from drives import IDEAL_DRIVE, DriveParameters, DriveState, InertiaLoad
 from drives.axis import ServoAxis
-from drives.axis_effects import EffectsServoAxis, current_loop_profile
+from drives.axis_effects import EffectsServoAxis
+from tests.oracles.drive_axis import current_loop_profile
 from drives.drive import DRIVE_EFFECTS_OFF_BY_DEFAULT, DriveCounters
 from drives.testing import DriveRig, rpdo1, tpdo1, tpdo2
 from hilgate.errors import ConfigError
