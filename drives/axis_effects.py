@@ -244,8 +244,8 @@ class EffectsServoAxis(ServoAxis):
                  braking_damping_nms: float, standstill_velocity_rad_s: float, braking_integral_per_s: float,
                  clock: _Clock, node_id: int, params: EffectParameters) -> None:
         compile_all(("drives.axis_kernels",))  # (once: every kernel ready before any cycle)
-        st, noise, jitter, jitter_exp, inputs, outputs = new_rows(1)
-        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (st, noise, jitter, jitter_exp)
+        st, noise_row, jitter_row, jitter_exp_row, inputs, outputs = new_rows(1)
+        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (st, noise_row, jitter_row, jitter_exp_row)
         self._io = (inputs, outputs)  # (the per-node calls' own IN / OUT rows)
         super().__init__(load, counters, counts_per_turn=counts_per_turn, peak_torque_nm=peak_torque_nm,
                          braking_damping_nms=braking_damping_nms,
@@ -366,13 +366,15 @@ class EffectsServoAxis(ServoAxis):
         st, noise, jitter, jitter_exp = self.rows
         if K.sample_rows(st, inputs, float(self._clock.now_s), noise, jitter, jitter_exp, out):
             self.refill_blocks()
-        return self.finish_sample(out[0].tolist())
+        status, position, speed = out[0, :K.OUT_SPEED + 1].tolist()
+        return self.finish_sample(status, position, speed)
 
-    def finish_sample(self, out: list[float]) -> bool:
-        """A sample kernel's output row (OUT): position and velocity actual; False when the sample failed."""
-        if out[K.OUT_STATUS]:
+    def finish_sample(self, status: float, position: float, speed: float) -> bool:
+        """A sample kernel's outputs (OUT_STATUS, OUT_POSITION, OUT_SPEED): position and velocity actual;
+        False when the sample failed."""
+        if status:
             return False
-        self.store_actuals(int(out[K.OUT_POSITION]), int(out[K.OUT_SPEED]))
+        self.store_actuals(int(position), int(speed))
         return True
 
     def follow_target_sync(self) -> None:
@@ -382,13 +384,15 @@ class EffectsServoAxis(ServoAxis):
         inputs[0, K.IN_TARGET] = self.target_torque
         inputs[0, K.IN_FOLLOW] = 1.0
         K.follow_rows(self.rows[0], inputs, out)
-        self.finish_follow(out[0].tolist())
+        torque, torque_actual, limited = out[0, K.OUT_TORQUE:].tolist()
+        self.finish_follow(torque, torque_actual, limited)
 
-    def finish_follow(self, out: list[float]) -> None:
-        """A follow kernel's output row (OUT): statusword pattern, torque actual, the torque on the load."""
-        self.statusword = self.sw_limited if out[K.OUT_LIMITED] else self.sw_following
-        self.torque_actual = int(out[K.OUT_TORQUE_ACTUAL])
-        self.apply_torque(out[K.OUT_TORQUE])
+    def finish_follow(self, torque: float, torque_actual: float, limited: float) -> None:
+        """A follow kernel's outputs (OUT_TORQUE, OUT_TORQUE_ACTUAL, OUT_LIMITED): statusword pattern, torque
+        actual, the torque on the load."""
+        self.statusword = self.sw_limited if limited else self.sw_following
+        self.torque_actual = int(torque_actual)
+        self.apply_torque(torque)
 
     # ======================================================================================================
     # outside the synchronous step

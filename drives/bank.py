@@ -1,13 +1,19 @@
 """Drive side, the SYNC bank: the synchronous step of every emulated drive of one bus in one loop.
 
 A SYNC on a bus of N drives costs, on the per-node path, N SYNC consumers (`drives.sync`), N PDO engines'
-`on_sync` closures (`drives.pdo_engine`), N frame sends through each node's `send` swapped to the batch, on
-top of the numerics (`drives.axis`, `drives.axis_effects`). The bank does, for each drive in the plain cyclic
-configuration, the same steps in the same order with the layers folded into one loop: the watch of its SYNC
-(counted, deadline moved on), the sample of its inputs, its TPDOs built straight into the bus's batch, the
-RPDO latched since the last SYNC applied, its outputs. It keeps no state of its own: everything stays in the
-drives (their counters, their SYNC watch, their axis), so that a node the bank skips is exactly where the
-per-node path left it, and the other way round.
+`on_sync` closures (`drives.pdo_engine`), N frame sends through each node's `send` swapped to the batch and
+2N calls of the numerics (`drives.axis`, `drives.axis_effects`). The bank does, for each drive in the plain
+cyclic configuration, the same steps with the layers folded into one loop: the watch of its SYNC (counted,
+deadline moved on), the sample of its inputs, its TPDOs built straight into the bus's batch, the RPDO latched
+since the last SYNC applied, its outputs. When every axis of the bus is a bench axis (`EffectsServoAxis`, the
+shipped default), their numeric state is held in the rows of the bank's arrays (each axis's `rows` are views
+of them: the state is in one place, whichever path steps it) and the numerics of the bus are two kernel calls
+(`drives.axis_kernels.sample_rows` for every sample, `follow_rows` for every cyclic synchronous torque step)
+around a Python loop over the drives (the SYNC watch, the TPDOs, the RPDO, a drive's other outputs). Per
+drive the order of the per-node path holds (sample, TPDOs, RPDO, outputs); between drives it does not need to:
+a drive's load is read at the SYNC and stepped only when the cycle completes, and nothing of one drive is read
+by another. The bank keeps no state but those arrays: counters, SYNC watch and process values stay in the
+drives, so that a node the bank skips is exactly where the per-node path left it, and the other way round.
 
 Plain, checked for each drive at every SYNC (so that no change elsewhere can leave the bank stale): an
 `EmulatedDrive` whose `send` is still the bus's, NMT OPERATIONAL, its SYNC of the length it takes and no
@@ -26,19 +32,25 @@ only): the switch of the equivalence tests. The bank is used only where the emul
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
+import numpy as np
 
+from drives import axis_kernels as K
+from drives.axis_effects import EffectsServoAxis, new_rows
 from drives.drive import EmulatedDrive
 from drives.protocol import FrameData, Handler, NmtState
-from drives.slave import SlaveNode, new_tx_message
+from drives.slave import new_tx_message
 
 _OPERATIONAL = NmtState.OPERATIONAL
 
-# (handler, drive, its own `send` on the bus, its SYNC consumer, its PDO engine, its counters, the PDOs' owner)
-Member = tuple[Handler, Any, Callable[[can.Message], None], Any, Any, Any, Any]
+# (handler, drive, its own `send` on the bus, its SYNC consumer, its PDO engine, its counters, its axis, the
+# axis's CST output step)
+Member = tuple[Handler, Any, Callable[[can.Message], None], Any, Any, Any, Any, Any]
+Failed = Callable[[Any, Exception, str], None]
 
 
 def bankable(targets: Sequence[tuple[Handler, Any]]) -> bool:
@@ -46,48 +58,173 @@ def bankable(targets: Sequence[tuple[Handler, Any]]) -> bool:
     return bool(targets) and all(isinstance(d, EmulatedDrive) and d.params.sync_bank for _, d in targets)
 
 
-def members(targets: Sequence[tuple[Handler, SlaveNode]]) -> tuple[Member, ...]:
-    """What the bank's loop reads of each node, looked up once (the objects, never their changing values)."""
-    return tuple((handler, d, d.send, d.sync, d.pdo, d.counters, d.axis) for handler, d in targets)
+def _plain(d: Any, n: int, sync: Any, pdo: Any) -> bool:
+    """Whether the drive is in the plain cyclic configuration for a SYNC of n bytes (module docstring)."""
+    return (d.nmt_state is _OPERATIONAL and n == sync.length and not sync.length_error and not sync.lost
+            and pdo.every_sync is not None and not pdo.latched)
 
 
-def run(plan: tuple[Member, ...], data: FrameData, now_s: float, collect: Callable[[can.Message], None],
-        batch: list[can.Message], marks: list[tuple[Any, int]],
-        failed: Callable[[Any, Exception, str], None], what: str) -> None:
-    """One SYNC for the nodes of `plan`, their frames appended to `batch` (through `collect`, its append) with
-    `marks` (node, len(batch) after it). Every node's `send` is still its own (the caller checked)."""
-    n = len(data)
-    for handler, d, own_send, sync, pdo, counters, owner in plan:
-        every_sync = pdo.every_sync
-        d.send = collect  # (what the node sends besides its TPDOs in this step - an EMCY - joins the batch)
-        try:
-            if (d.nmt_state is not _OPERATIONAL or n != sync.length or sync.length_error or sync.lost
-                    or every_sync is None or pdo.latched):
-                handler(data, now_s)  # not plain now: the per-node path
-            else:
-                # SyncConsumer.on_sync of an operational node whose SYNC is well formed and watched
-                d.now_s = now_s
-                counters.sync_rx += 1
-                deadline_s = now_s + sync.timeout_s
-                if deadline_s < sync.deadline_s:
-                    d.schedule.poke = True
-                sync.deadline_s = deadline_s
-                if not d._inputs():
-                    d._input_failed()
-                # PdoEngine.on_sync with its TPDOs planned for every SYNC
-                fd = d.fd
-                for cob_id, pack, values, sample in every_sync:
-                    counters.tpdo_tx += 1
-                    collect(new_tx_message(cob_id, pack(*values(owner)) if pack is not None else sample(), fd))
-                pending = pdo.pending
-                if pending is not None:
-                    pdo.pending = None
-                    lone = pdo.lone
-                    if lone is not None:
-                        lone.apply(pending)
-                d._outputs()
-        except Exception as err:  # a bug in a drive must not stop the others
-            failed(d, err, what)
-        finally:
-            d.send = own_send
-        marks.append((d, len(batch)))
+class SyncBank:
+    """The SYNC of the `EmulatedDrive`s of one bus (`bankable` targets, in bus order).
+
+    `run(data, now_s, batch, marks, failed, what)`: one SYNC, the frames appended to `batch` with `marks`
+    ((node, len(batch) after it), for a failed batch), a drive's exception reported through `failed(node,
+    error, what)` (its step ends there, as on the per-node path). Called only while every drive's `send` is its
+    own (the emulator checks). Building a bank moves the bench axes' state into its arrays."""
+
+    __slots__ = ("plan", "_arrays", "_buffers", "_plain")
+
+    def __init__(self, targets: Sequence[tuple[Handler, EmulatedDrive]]) -> None:
+        self.plan: tuple[Member, ...] = tuple(
+            (handler, d, d.send, d.sync, d.pdo, d.counters, d.axis, d.axis.follow_target_sync)
+            for handler, d in targets)
+        axes = [m[6] for m in self.plan]
+        self._arrays: tuple[Any, ...] | None = None
+        self._buffers: tuple[array, array] = (array("d"), array("d"))
+        if all(isinstance(ax, EffectsServoAxis) for ax in axes):
+            st, noise, jitter, jitter_exp, _, _ = new_rows(len(axes))
+            ins = array("d", bytes(8 * K.IN_SIZE * len(axes)))
+            outs = array("d", bytes(8 * K.OUT_SIZE * len(axes)))
+            self._buffers = (ins, outs)
+            self._arrays = (st, noise, jitter, jitter_exp, np.frombuffer(ins).reshape(len(axes), K.IN_SIZE),
+                            np.frombuffer(outs).reshape(len(axes), K.OUT_SIZE))
+            self._hold()
+        self._plain = [False] * len(axes)
+
+    def _hold(self) -> None:
+        """Every axis's state into its row of the bank's arrays (at the start, and again if another bank of the
+        same drives took them since: the emulator builds one per route table)."""
+        assert self._arrays is not None
+        for i, m in enumerate(self.plan):
+            m[6].move_rows(tuple(a[i:i + 1] for a in self._arrays[:4]))
+
+    def run(self, data: FrameData, now_s: float, batch: list[can.Message], marks: list[tuple[Any, int]],
+            failed: Failed, what: str) -> None:
+        if self._arrays is None:
+            self._run_steps(data, now_s, batch, marks, failed, what)
+        else:
+            self._run_kernels(data, now_s, batch, marks, failed, what)
+
+    def _run_steps(self, data: FrameData, now_s: float, batch: list[can.Message], marks: list[tuple[Any, int]],
+                   failed: Failed, what: str) -> None:
+        """Axes of other kinds (the ideal one): each drive's whole step in turn."""
+        n = len(data)
+        collect = batch.append
+        for handler, d, own_send, sync, pdo, counters, axis, _ in self.plan:
+            d.send = collect  # (what the node sends besides its TPDOs in this step - an EMCY - joins the batch)
+            try:
+                if not _plain(d, n, sync, pdo):
+                    handler(data, now_s)  # the per-node path
+                else:
+                    _watch(d, sync, counters, now_s)
+                    if not d._inputs():
+                        d._input_failed()
+                    _pdos(d, pdo, counters, axis, collect)
+                    d._outputs()
+            except Exception as err:  # a bug in a drive must not stop the others
+                failed(d, err, what)
+            finally:
+                d.send = own_send
+            marks.append((d, len(batch)))
+
+    def _run_kernels(self, data: FrameData, now_s: float, batch: list[can.Message],
+                     marks: list[tuple[Any, int]], failed: Failed, what: str) -> None:
+        """Bench axes: the samples of the bus in one kernel call, the drives' SYNC steps, the CST output steps in
+        one kernel call. (The inputs and outputs are written and read through `array` views of the kernels'
+        arrays: a Python float in and out, without a numpy scalar.)"""
+        assert self._arrays is not None
+        st, noise, jitter, jitter_exp, inputs, out = self._arrays
+        ins, outs = self._buffers
+        plan = self.plan
+        for m in plan:
+            if m[6].rows[0].base is not st:
+                self._hold()
+                break
+        n = len(data)
+        plain = self._plain
+        # the SYNC watch and the load of every plain drive (a drive that is not plain is sampled by its own path)
+        j = 0  # row i's inputs start at ins[j], its outputs at outs[k]
+        for i, (_, d, _, sync, pdo, counters, axis, _) in enumerate(plan):
+            ins[j + K.IN_FOLLOW] = 0.0
+            if not _plain(d, n, sync, pdo):
+                plain[i] = False
+                ins[j + K.IN_READ_OK] = 0.0
+                j += K.IN_SIZE
+                continue
+            plain[i] = True
+            _watch(d, sync, counters, now_s)
+            try:
+                angle, velocity = axis.load_read()
+                ins[j + K.IN_ANGLE] = angle
+                ins[j + K.IN_VELOCITY] = velocity
+                ins[j + K.IN_READ_OK] = 1.0
+            except Exception:  # a failing load (the sample fails, as `sample` reports it)
+                ins[j + K.IN_READ_OK] = 0.0
+            j += K.IN_SIZE
+        if K.sample_rows(st, inputs, float(now_s), noise, jitter, jitter_exp, out):
+            for m in plan:
+                m[6].refill_blocks()
+        collect = batch.append
+        follows = False
+        j = k = 0
+        for i, (handler, d, own_send, _, pdo, counters, axis, follow) in enumerate(plan):
+            d.send = collect
+            try:
+                if not plain[i]:
+                    handler(data, now_s)  # the per-node path
+                else:
+                    if not axis.finish_sample(outs[k + K.OUT_STATUS], outs[k + K.OUT_POSITION],
+                                              outs[k + K.OUT_SPEED]):
+                        d._input_failed()
+                    _pdos(d, pdo, counters, axis, collect)
+                    if d._outputs == follow:  # cyclic synchronous torque: in the kernel call below
+                        ins[j + K.IN_TARGET] = axis.target_torque
+                        ins[j + K.IN_FOLLOW] = 1.0
+                        follows = True
+                    else:
+                        d._outputs()
+            except Exception as err:  # a bug in a drive must not stop the others
+                ins[j + K.IN_FOLLOW] = 0.0
+                failed(d, err, what)
+            finally:
+                d.send = own_send
+            marks.append((d, len(batch)))
+            j += K.IN_SIZE
+            k += K.OUT_SIZE
+        if not follows:
+            return
+        K.follow_rows(st, inputs, out)
+        j = k = 0
+        for m in plan:
+            if ins[j + K.IN_FOLLOW]:
+                try:
+                    m[6].finish_follow(outs[k + K.OUT_TORQUE], outs[k + K.OUT_TORQUE_ACTUAL], outs[k + K.OUT_LIMITED])
+                except Exception as err:
+                    failed(m[1], err, what)
+            j += K.IN_SIZE
+            k += K.OUT_SIZE
+
+
+def _watch(d: Any, sync: Any, counters: Any, now_s: float) -> None:
+    """`SyncConsumer.on_sync` for a plain node up to its synchronous step: counted, the watch moved on."""
+    d.now_s = now_s
+    counters.sync_rx += 1
+    deadline_s = now_s + sync.timeout_s
+    if deadline_s < sync.deadline_s:
+        d.schedule.poke = True
+    sync.deadline_s = deadline_s
+
+
+def _pdos(d: Any, pdo: Any, counters: Any, owner: Any, collect: Callable[[can.Message], None]) -> None:
+    """`PdoEngine.on_sync` of a plain node: its TPDOs planned for every SYNC into the batch, then the lone RPDO
+    latched since the last SYNC."""
+    fd = d.fd
+    for cob_id, pack, values, sample in pdo.every_sync:
+        counters.tpdo_tx += 1
+        collect(new_tx_message(cob_id, pack(*values(owner)) if pack is not None else sample(), fd))
+    pending = pdo.pending
+    if pending is not None:
+        pdo.pending = None
+        lone = pdo.lone
+        if lone is not None:
+            lone.apply(pending)

@@ -284,7 +284,7 @@ class DriveEmulator:
         if batched and bank.bankable(targets):
             assert send_many is not None
             return self._bank_fan_out(lane, send_many, bus_send, what, wrong_length,
-                                      bank.members(targets))  # type: ignore[arg-type]
+                                      bank.SyncBank(targets))  # type: ignore[arg-type]
 
         if not batched:
             def fan_out(data: FrameData, now_s: float) -> None:
@@ -356,15 +356,16 @@ class DriveEmulator:
 
     def _bank_fan_out(self, lane: _Lane, send_many: Callable[[list[can.Message]], None],
                       bus_send: Callable[[can.Message], None], what: str,
-                      wrong_length: Callable[[FrameData, float], bool], plan: tuple[bank.Member, ...]) -> Handler:
-        """The SYNC of a bus of `EmulatedDrive`s as `_sync_fan_out`'s batched handler, each drive's step done
-        by `drives.bank.run` (the per-node handler for a drive not in the plain configuration); while every
-        drive's `send` is its own. A replaced `send` makes that SYNC take the batched per-node path."""
-        per_node = self._batched(lane, send_many, bus_send, what, wrong_length,
-                                 tuple((m[0], m[1], m[2]) for m in plan))
-        run = bank.run
+                      wrong_length: Callable[[FrameData, float], bool], sync_bank: bank.SyncBank) -> Handler:
+        """The SYNC of a bus of `EmulatedDrive`s as `_sync_fan_out`'s batched handler, the drives' steps done
+        by `drives.bank.SyncBank` while every drive's `send` is its own (a replaced `send` makes that SYNC take
+        the batched per-node path)."""
+        plan = sync_bank.plan
+        per_node = self._batched(lane, send_many, bus_send, what, wrong_length, tuple((m[0], m[1], m[2]) for m in plan))
+        run = sync_bank.run
         starts_cycle = self._starts_cycle
         sends = tuple((m[1], m[2]) for m in plan)  # (drive, its own send)
+        failed = self._handler_failed
 
         def fan_out_bank(data: FrameData, now_s: float) -> None:
             for d, own_send in sends:
@@ -375,7 +376,7 @@ class DriveEmulator:
                 return
             batch: list[can.Message] = []
             marks: list[tuple[Node, int]] = []
-            run(plan, data, now_s, batch.append, batch, marks, self._handler_failed, what)
+            run(data, now_s, batch, marks, failed, what)
             if batch:
                 self._send_batch(send_many, bus_send, batch, marks)
 

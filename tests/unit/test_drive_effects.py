@@ -20,11 +20,11 @@ from hypothesis import strategies as st
 from drives import IDEAL_DRIVE, DriveParameters, DriveState, InertiaLoad
 from drives.axis import ServoAxis
 from drives.axis_effects import EffectsServoAxis
-from tests.oracles.drive_axis import current_loop_profile
 from drives.drive import DRIVE_EFFECTS_OFF_BY_DEFAULT, DriveCounters
 from drives.testing import DriveRig, rpdo1, tpdo1, tpdo2
 from hilgate.errors import ConfigError
 from hilgate.rig.load import load_rig
+from tests.oracles.drive_axis import current_loop_profile
 
 PERIOD_S = 0.0005
 CPR = 16384 / (2.0 * math.pi)  # counts per rad
