@@ -44,6 +44,7 @@ factor and the three phases from stream 0, the encoder noise from stream 1, the 
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -172,11 +173,18 @@ def _stream(seed: int, node_id: int, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(node_id), stream]))
 
 
-def new_rows(n: int) -> tuple[np.ndarray, ...]:
-    """Arrays for n axes: (state ST, noise block, jitter block, jitter's current-loop factor block, inputs IN,
-    outputs OUT), each n rows."""
-    return (np.zeros((n, K.ST_SIZE)), np.zeros((n, _BLOCK)), np.zeros((n, _BLOCK)), np.zeros((n, _BLOCK)),
-            np.zeros((n, K.IN_SIZE)), np.zeros((n, K.OUT_SIZE)))
+def new_rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The state arrays of n axes, n rows each: (state ST, noise block, jitter block, jitter's current-loop
+    factor block)."""
+    return np.zeros((n, K.ST_SIZE)), np.zeros((n, _BLOCK)), np.zeros((n, _BLOCK)), np.zeros((n, _BLOCK))
+
+
+def new_io(n: int) -> tuple[array, array, np.ndarray, np.ndarray]:
+    """The inputs (IN) and outputs (OUT) of the kernels for n axes: Python `array`s of floats, which the caller
+    reads and writes (a Python float each, no numpy scalar), and the 2-d numpy views of them the kernels take."""
+    ins = array("d", bytes(8 * K.IN_SIZE * n))
+    outs = array("d", bytes(8 * K.OUT_SIZE * n))
+    return ins, outs, np.frombuffer(ins).reshape(n, K.IN_SIZE), np.frombuffer(outs).reshape(n, K.OUT_SIZE)
 
 
 class EffectsServoAxis(ServoAxis):
@@ -244,9 +252,9 @@ class EffectsServoAxis(ServoAxis):
                  braking_damping_nms: float, standstill_velocity_rad_s: float, braking_integral_per_s: float,
                  clock: _Clock, node_id: int, params: EffectParameters) -> None:
         compile_all(("drives.axis_kernels",))  # (once: every kernel ready before any cycle)
-        st, noise_row, jitter_row, jitter_exp_row, inputs, outputs = new_rows(1)
-        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (st, noise_row, jitter_row, jitter_exp_row)
-        self._io = (inputs, outputs)  # (the per-node calls' own IN / OUT rows)
+        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = new_rows(1)
+        st = self.rows[0]
+        self._io = new_io(1)  # (the per-node calls' own IN / OUT)
         super().__init__(load, counters, counts_per_turn=counts_per_turn, peak_torque_nm=peak_torque_nm,
                          braking_damping_nms=braking_damping_nms,
                          standstill_velocity_rad_s=standstill_velocity_rad_s,
@@ -355,19 +363,16 @@ class EffectsServoAxis(ServoAxis):
     def sample(self) -> bool:
         """The SYNC's input step: position actual latched at the SYNC (with its jitter), the velocity estimate
         stepped; the current loop's last period committed. False (the values kept) for a failing load."""
-        inputs, out = self._io
+        ins, outs, inputs, out = self._io
         try:
-            angle, velocity = self.load_read()
-            inputs[0, K.IN_ANGLE] = angle
-            inputs[0, K.IN_VELOCITY] = velocity
+            ins[K.IN_ANGLE], ins[K.IN_VELOCITY] = self.load_read()
         except Exception:  # a failing load (or one that returns no pair of numbers)
             return False
-        inputs[0, K.IN_READ_OK] = 1.0
+        ins[K.IN_READ_OK] = 1.0
         st, noise, jitter, jitter_exp = self.rows
         if K.sample_rows(st, inputs, float(self._clock.now_s), noise, jitter, jitter_exp, out):
             self.refill_blocks()
-        status, position, speed = out[0, :K.OUT_SPEED + 1].tolist()
-        return self.finish_sample(status, position, speed)
+        return self.finish_sample(outs[K.OUT_STATUS], outs[K.OUT_POSITION], outs[K.OUT_SPEED])
 
     def finish_sample(self, status: float, position: float, speed: float) -> bool:
         """A sample kernel's outputs (OUT_STATUS, OUT_POSITION, OUT_SPEED): position and velocity actual;
@@ -380,12 +385,11 @@ class EffectsServoAxis(ServoAxis):
     def follow_target_sync(self) -> None:
         """The SYNC's output step in cyclic synchronous torque: the target torque through the current loop over
         the coming period, the motor's torque on the load; statusword pattern and torque actual with it."""
-        inputs, out = self._io
-        inputs[0, K.IN_TARGET] = self.target_torque
-        inputs[0, K.IN_FOLLOW] = 1.0
+        ins, outs, inputs, out = self._io
+        ins[K.IN_TARGET] = self.target_torque
+        ins[K.IN_FOLLOW] = 1.0
         K.follow_rows(self.rows[0], inputs, out)
-        torque, torque_actual, limited = out[0, K.OUT_TORQUE:].tolist()
-        self.finish_follow(torque, torque_actual, limited)
+        self.finish_follow(outs[K.OUT_TORQUE], outs[K.OUT_TORQUE_ACTUAL], outs[K.OUT_LIMITED])
 
     def finish_follow(self, torque: float, torque_actual: float, limited: float) -> None:
         """A follow kernel's outputs (OUT_TORQUE, OUT_TORQUE_ACTUAL, OUT_LIMITED): statusword pattern, torque

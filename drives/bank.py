@@ -3,10 +3,10 @@
 A SYNC on a bus of N drives costs, on the per-node path, N SYNC consumers (`drives.sync`), N PDO engines'
 `on_sync` closures (`drives.pdo_engine`), N frame sends through each node's `send` swapped to the batch and
 2N calls of the numerics (`drives.axis`, `drives.axis_effects`). The bank does, for each drive in the plain
-cyclic configuration, the same steps with the layers folded into one loop: the watch of its SYNC (counted,
+cyclic configuration, the same steps with the layers folded into a loop: the watch of its SYNC (counted,
 deadline moved on), the sample of its inputs, its TPDOs built straight into the bus's batch, the RPDO latched
-since the last SYNC applied, its outputs. When every axis of the bus is a bench axis (`EffectsServoAxis`, the
-shipped default), their numeric state is held in the rows of the bank's arrays (each axis's `rows` are views
+since the last SYNC applied, its outputs. The numeric state of the axes (`EffectsServoAxis`, the shipped
+default) is held in the rows of the bank's arrays (each axis's `rows` are views
 of them: the state is in one place, whichever path steps it) and the numerics of the bus are two kernel calls
 (`drives.axis_kernels.sample_rows` for every sample, `follow_rows` for every cyclic synchronous torque step)
 around a Python loop over the drives (the SYNC watch, the TPDOs, the RPDO, a drive's other outputs). Per
@@ -15,7 +15,9 @@ a drive's load is read at the SYNC and stepped only when the cycle completes, an
 by another. The bank keeps no state but those arrays: counters, SYNC watch and process values stay in the
 drives, so that a node the bank skips is exactly where the per-node path left it, and the other way round.
 
-Plain, checked for each drive at every SYNC (so that no change elsewhere can leave the bank stale): an
+The bank takes a bus whose drives all have bench axes (the ideal axis of `IDEAL_DRIVE` keeps the per-node
+path: its numerics are a few lines of Python). Plain, checked for each drive at every SYNC (so that no change
+elsewhere can leave the bank stale): an
 `EmulatedDrive` whose `send` is still the bus's, NMT OPERATIONAL, its SYNC of the length it takes and no
 SYNC length error nor lost SYNC being signalled, its TPDOs planned for every SYNC (transmission type 1, not
 silent: `PdoEngine.every_sync`), at most the lone synchronous RPDO latched. A drive that is not plain at a
@@ -32,15 +34,26 @@ only): the switch of the equivalence tests. The bank is used only where the emul
 
 from __future__ import annotations
 
-from array import array
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
-import numpy as np
 
 from drives import axis_kernels as K
-from drives.axis_effects import EffectsServoAxis, new_rows
+from drives.axis_effects import EffectsServoAxis, new_io, new_rows
+from drives.axis_kernels import (
+    IN_ANGLE,
+    IN_FOLLOW,
+    IN_READ_OK,
+    IN_TARGET,
+    IN_VELOCITY,
+    OUT_LIMITED,
+    OUT_POSITION,
+    OUT_SPEED,
+    OUT_STATUS,
+    OUT_TORQUE,
+    OUT_TORQUE_ACTUAL,
+)
 from drives.drive import EmulatedDrive
 from drives.protocol import FrameData, Handler, NmtState
 from drives.slave import new_tx_message
@@ -48,20 +61,16 @@ from drives.slave import new_tx_message
 _OPERATIONAL = NmtState.OPERATIONAL
 
 # (handler, drive, its own `send` on the bus, its SYNC consumer, its PDO engine, its counters, its axis, the
-# axis's CST output step)
-Member = tuple[Handler, Any, Callable[[can.Message], None], Any, Any, Any, Any, Any]
+# axis's CST output step, the offsets of its inputs and outputs in the bank's buffers)
+Member = tuple[Handler, Any, Callable[[can.Message], None], Any, Any, Any, Any, Any, int, int]
 Failed = Callable[[Any, Exception, str], None]
 
 
 def bankable(targets: Sequence[tuple[Handler, Any]]) -> bool:
-    """Whether the SYNC of these nodes can be banked: every one an `EmulatedDrive` with `sync_bank` on."""
-    return bool(targets) and all(isinstance(d, EmulatedDrive) and d.params.sync_bank for _, d in targets)
-
-
-def _plain(d: Any, n: int, sync: Any, pdo: Any) -> bool:
-    """Whether the drive is in the plain cyclic configuration for a SYNC of n bytes (module docstring)."""
-    return (d.nmt_state is _OPERATIONAL and n == sync.length and not sync.length_error and not sync.lost
-            and pdo.every_sync is not None and not pdo.latched)
+    """Whether the SYNC of these nodes can be banked: every one an `EmulatedDrive` with a bench axis and
+    `sync_bank` on."""
+    return bool(targets) and all(isinstance(d, EmulatedDrive) and d.params.sync_bank
+                                 and isinstance(d.axis, EffectsServoAxis) for _, d in targets)
 
 
 class SyncBank:
@@ -70,71 +79,34 @@ class SyncBank:
     `run(data, now_s, batch, marks, failed, what)`: one SYNC, the frames appended to `batch` with `marks`
     ((node, len(batch) after it), for a failed batch), a drive's exception reported through `failed(node,
     error, what)` (its step ends there, as on the per-node path). Called only while every drive's `send` is its
-    own (the emulator checks). Building a bank moves the bench axes' state into its arrays."""
+    own (the emulator checks). Building a bank moves the axes' state into its arrays."""
 
-    __slots__ = ("plan", "_arrays", "_buffers", "_plain")
+    __slots__ = ("plan", "_arrays", "_ins", "_outs", "_plain", "_follows")
 
     def __init__(self, targets: Sequence[tuple[Handler, EmulatedDrive]]) -> None:
         self.plan: tuple[Member, ...] = tuple(
-            (handler, d, d.send, d.sync, d.pdo, d.counters, d.axis, d.axis.follow_target_sync)
-            for handler, d in targets)
-        axes = [m[6] for m in self.plan]
-        self._arrays: tuple[Any, ...] | None = None
-        self._buffers: tuple[array, array] = (array("d"), array("d"))
-        if all(isinstance(ax, EffectsServoAxis) for ax in axes):
-            st, noise, jitter, jitter_exp, _, _ = new_rows(len(axes))
-            ins = array("d", bytes(8 * K.IN_SIZE * len(axes)))
-            outs = array("d", bytes(8 * K.OUT_SIZE * len(axes)))
-            self._buffers = (ins, outs)
-            self._arrays = (st, noise, jitter, jitter_exp, np.frombuffer(ins).reshape(len(axes), K.IN_SIZE),
-                            np.frombuffer(outs).reshape(len(axes), K.OUT_SIZE))
-            self._hold()
-        self._plain = [False] * len(axes)
+            (handler, d, d.send, d.sync, d.pdo, d.counters, d.axis, d.axis.follow_target_sync, i * K.IN_SIZE,
+             i * K.OUT_SIZE) for i, (handler, d) in enumerate(targets))
+        n = len(self.plan)
+        self._ins, self._outs, inputs, out = new_io(n)
+        self._arrays = (*new_rows(n), inputs, out)
+        self._plain = [False] * n
+        self._follows: list[tuple[Any, Any, int]] = []  # (drive, axis, outputs offset) of this SYNC's CST steps
+        self._hold()
 
     def _hold(self) -> None:
         """Every axis's state into its row of the bank's arrays (at the start, and again if another bank of the
         same drives took them since: the emulator builds one per route table)."""
-        assert self._arrays is not None
         for i, m in enumerate(self.plan):
             m[6].move_rows(tuple(a[i:i + 1] for a in self._arrays[:4]))
 
     def run(self, data: FrameData, now_s: float, batch: list[can.Message], marks: list[tuple[Any, int]],
             failed: Failed, what: str) -> None:
-        if self._arrays is None:
-            self._run_steps(data, now_s, batch, marks, failed, what)
-        else:
-            self._run_kernels(data, now_s, batch, marks, failed, what)
-
-    def _run_steps(self, data: FrameData, now_s: float, batch: list[can.Message], marks: list[tuple[Any, int]],
-                   failed: Failed, what: str) -> None:
-        """Axes of other kinds (the ideal one): each drive's whole step in turn."""
-        n = len(data)
-        collect = batch.append
-        for handler, d, own_send, sync, pdo, counters, axis, _ in self.plan:
-            d.send = collect  # (what the node sends besides its TPDOs in this step - an EMCY - joins the batch)
-            try:
-                if not _plain(d, n, sync, pdo):
-                    handler(data, now_s)  # the per-node path
-                else:
-                    _watch(d, sync, counters, now_s)
-                    if not d._inputs():
-                        d._input_failed()
-                    _pdos(d, pdo, counters, axis, collect)
-                    d._outputs()
-            except Exception as err:  # a bug in a drive must not stop the others
-                failed(d, err, what)
-            finally:
-                d.send = own_send
-            marks.append((d, len(batch)))
-
-    def _run_kernels(self, data: FrameData, now_s: float, batch: list[can.Message],
-                     marks: list[tuple[Any, int]], failed: Failed, what: str) -> None:
-        """Bench axes: the samples of the bus in one kernel call, the drives' SYNC steps, the CST output steps in
-        one kernel call. (The inputs and outputs are written and read through `array` views of the kernels'
-        arrays: a Python float in and out, without a numpy scalar.)"""
-        assert self._arrays is not None
+        """The samples of the bus in one kernel call, the drives' SYNC steps, the CST output steps in one kernel
+        call. (The kernels' inputs and outputs are written and read through Python `array`s: a Python float in
+        and out, without a numpy scalar.)"""
         st, noise, jitter, jitter_exp, inputs, out = self._arrays
-        ins, outs = self._buffers
+        ins, outs = self._ins, self._outs
         plan = self.plan
         for m in plan:
             if m[6].rows[0].base is not st:
@@ -142,89 +114,69 @@ class SyncBank:
                 break
         n = len(data)
         plain = self._plain
-        # the SYNC watch and the load of every plain drive (a drive that is not plain is sampled by its own path)
-        j = 0  # row i's inputs start at ins[j], its outputs at outs[k]
-        for i, (_, d, _, sync, pdo, counters, axis, _) in enumerate(plan):
-            ins[j + K.IN_FOLLOW] = 0.0
-            if not _plain(d, n, sync, pdo):
+        # the SYNC watch and the load of every plain drive (a drive that is not plain is sampled by its own path):
+        # SyncConsumer.on_sync of an operational node whose SYNC is well formed and watched
+        for i, (_, d, _, sync, pdo, counters, axis, _, j, _) in enumerate(plan):
+            if not (d.nmt_state is _OPERATIONAL and n == sync.length and not sync.length_error and not sync.lost
+                    and pdo.every_sync is not None and not pdo.latched):
                 plain[i] = False
-                ins[j + K.IN_READ_OK] = 0.0
-                j += K.IN_SIZE
+                ins[j + IN_READ_OK] = 0.0
                 continue
             plain[i] = True
-            _watch(d, sync, counters, now_s)
+            d.now_s = now_s
+            counters.sync_rx += 1
+            deadline_s = now_s + sync.timeout_s
+            if deadline_s < sync.deadline_s:
+                d.schedule.poke = True
+            sync.deadline_s = deadline_s
             try:
-                angle, velocity = axis.load_read()
-                ins[j + K.IN_ANGLE] = angle
-                ins[j + K.IN_VELOCITY] = velocity
-                ins[j + K.IN_READ_OK] = 1.0
+                ins[j + IN_ANGLE], ins[j + IN_VELOCITY] = axis.load_read()
+                ins[j + IN_READ_OK] = 1.0
             except Exception:  # a failing load (the sample fails, as `sample` reports it)
-                ins[j + K.IN_READ_OK] = 0.0
-            j += K.IN_SIZE
+                ins[j + IN_READ_OK] = 0.0
         if K.sample_rows(st, inputs, float(now_s), noise, jitter, jitter_exp, out):
             for m in plan:
                 m[6].refill_blocks()
         collect = batch.append
-        follows = False
-        j = k = 0
-        for i, (handler, d, own_send, _, pdo, counters, axis, follow) in enumerate(plan):
-            d.send = collect
+        follows = self._follows
+        for i, (handler, d, own_send, _, pdo, counters, axis, follow, j, k) in enumerate(plan):
+            d.send = collect  # (what the node sends besides its TPDOs in this step - an EMCY - joins the batch)
             try:
                 if not plain[i]:
                     handler(data, now_s)  # the per-node path
                 else:
-                    if not axis.finish_sample(outs[k + K.OUT_STATUS], outs[k + K.OUT_POSITION],
-                                              outs[k + K.OUT_SPEED]):
+                    if not axis.finish_sample(outs[k + OUT_STATUS], outs[k + OUT_POSITION], outs[k + OUT_SPEED]):
                         d._input_failed()
-                    _pdos(d, pdo, counters, axis, collect)
+                    # PdoEngine.on_sync with its TPDOs planned for every SYNC, then the lone latched RPDO
+                    fd = d.fd
+                    for cob_id, pack, values, sample in pdo.every_sync:
+                        counters.tpdo_tx += 1
+                        collect(new_tx_message(cob_id, pack(*values(axis)) if pack is not None else sample(), fd))
+                    pending = pdo.pending
+                    if pending is not None:
+                        pdo.pending = None
+                        lone = pdo.lone
+                        if lone is not None:
+                            lone.apply(pending)
                     if d._outputs == follow:  # cyclic synchronous torque: in the kernel call below
-                        ins[j + K.IN_TARGET] = axis.target_torque
-                        ins[j + K.IN_FOLLOW] = 1.0
-                        follows = True
+                        ins[j + IN_TARGET] = axis.target_torque
+                        ins[j + IN_FOLLOW] = 1.0
+                        follows.append((d, axis, k))
                     else:
                         d._outputs()
             except Exception as err:  # a bug in a drive must not stop the others
-                ins[j + K.IN_FOLLOW] = 0.0
                 failed(d, err, what)
             finally:
                 d.send = own_send
             marks.append((d, len(batch)))
-            j += K.IN_SIZE
-            k += K.OUT_SIZE
         if not follows:
             return
         K.follow_rows(st, inputs, out)
-        j = k = 0
         for m in plan:
-            if ins[j + K.IN_FOLLOW]:
-                try:
-                    m[6].finish_follow(outs[k + K.OUT_TORQUE], outs[k + K.OUT_TORQUE_ACTUAL], outs[k + K.OUT_LIMITED])
-                except Exception as err:
-                    failed(m[1], err, what)
-            j += K.IN_SIZE
-            k += K.OUT_SIZE
-
-
-def _watch(d: Any, sync: Any, counters: Any, now_s: float) -> None:
-    """`SyncConsumer.on_sync` for a plain node up to its synchronous step: counted, the watch moved on."""
-    d.now_s = now_s
-    counters.sync_rx += 1
-    deadline_s = now_s + sync.timeout_s
-    if deadline_s < sync.deadline_s:
-        d.schedule.poke = True
-    sync.deadline_s = deadline_s
-
-
-def _pdos(d: Any, pdo: Any, counters: Any, owner: Any, collect: Callable[[can.Message], None]) -> None:
-    """`PdoEngine.on_sync` of a plain node: its TPDOs planned for every SYNC into the batch, then the lone RPDO
-    latched since the last SYNC."""
-    fd = d.fd
-    for cob_id, pack, values, sample in pdo.every_sync:
-        counters.tpdo_tx += 1
-        collect(new_tx_message(cob_id, pack(*values(owner)) if pack is not None else sample(), fd))
-    pending = pdo.pending
-    if pending is not None:
-        pdo.pending = None
-        lone = pdo.lone
-        if lone is not None:
-            lone.apply(pending)
+            ins[m[8] + IN_FOLLOW] = 0.0
+        for d, axis, k in follows:
+            try:
+                axis.finish_follow(outs[k + OUT_TORQUE], outs[k + OUT_TORQUE_ACTUAL], outs[k + OUT_LIMITED])
+            except Exception as err:
+                failed(d, err, what)
+        follows.clear()
