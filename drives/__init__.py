@@ -2,11 +2,12 @@
 
 The far side of the bus, as a real rig's devices would be; it must not import `hilgate.fieldbus` (the
 gateway's master: a misreading of the spec must not hide on both ends of the bus) nor any gateway layer above
-the transport. Layers inside, imports flowing down: constants and tables (protocol, cia402, schedule, load) ->
-pure runtime (od, pdo, sdo_server, axis, axis_effects) -> EDS templates (templates) -> the parts of the
-CiA-301 slave core (sync, heartbeat, emcy, pdo_engine) -> the core (slave) -> device profiles on it
-(device_control and drive: the CiA-402 servo drive; encoder: CiA-406) -> builders and the emulator (eds,
-emulator) -> testing, bench.
+the transport (`hilgate.compiled` is its compiled-core layer: the bench axis's kernels). Layers inside, imports
+flowing down: constants and tables (protocol, cia402, schedule, load) -> pure runtime (od, pdo, sdo_server,
+axis_kernels, axis, axis_effects) -> EDS templates (templates) -> the parts of the CiA-301 slave core (sync,
+heartbeat, emcy, pdo_engine) -> the core (slave) -> device profiles on it (device_control and drive: the
+CiA-402 servo drive; encoder: CiA-406) -> the SYNC bank of a bus's drives (bank) -> builders and the emulator
+(eds, emulator) -> testing, bench.
 """
 
 from drives.cia402 import Command, DriveState, state_of_statusword

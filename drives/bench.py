@@ -6,7 +6,8 @@ three drives, one 12-byte TPDO per drive, frames stamped by a hub clock and copi
 heartbeat producer and consumer running) and `classic` (one classic-CAN bus of nine drives with the EDS's
 default mapping: two TPDOs per drive). The time `on_cycle` spends stepping the loads (the plant's share) is
 measured apart and left out of the drive figures. The drives have every bench effect on (the defaults of
-`DriveParameters`), or none with `--ideal` (`IDEAL_DRIVE`).
+`DriveParameters`), or none with `--ideal` (`IDEAL_DRIVE`); `--no-bank` measures the per-node path of the SYNC
+(`DriveParameters.sync_bank` off) instead of the bank (`drives.bank`).
 """
 
 from __future__ import annotations
@@ -55,12 +56,13 @@ def _configure_rig_drive(d: EmulatedDrive) -> None:
 
 
 def measure(n_drives: int = 9, cycles: int = 20000, repeats: int = 5, layout: str = "rig",
-            batch: int = 100, ideal: bool = False) -> dict[str, float]:
+            batch: int = 100, ideal: bool = False, bank: bool = True) -> dict[str, float]:
     """Microseconds per drive per cycle for: the SYNC poll (sample, TPDOs, latched RPDO, torque; the load
     steps excluded), the RPDO poll (latch), both (`cycle_us`), and what on_cycle spent stepping the loads
     (`loads_us`). `repeats` runs of `cycles` lockstep cycles, timed in batches of `batch` cycles: the figures
     are medians over the batches (so that a burst of other work on the machine moves them little),
-    `cycle_best_us` the fastest batch. `ideal`: every bench effect of the drives off."""
+    `cycle_best_us` the fastest batch. `ideal`: every bench effect of the drives off; `bank` False: the SYNC
+    bank off."""
     if layout not in ("rig", "classic"):
         raise ValueError(f"layout (={layout!r}) must be 'rig' or 'classic'")
     stamp = time.monotonic_ns()
@@ -77,7 +79,7 @@ def measure(n_drives: int = 9, cycles: int = 20000, repeats: int = 5, layout: st
     try:
         loads = [InertiaLoad(0.01) for _ in range(n_drives)]
         template = load_template()
-        params = DriveParameters(**IDEAL_DRIVE) if ideal else DriveParameters()
+        params = DriveParameters(**IDEAL_DRIVE, sync_bank=bank) if ideal else DriveParameters(sync_bank=bank)
         drives = [EmulatedDrive(n + 1, template, loads[n], drive_buses[n % n_buses].send, fd=fd, params=params)
                   for n in range(n_drives)]
         by_bus = {f"bus{b}": [d for n, d in enumerate(drives) if n % n_buses == b] for b in range(n_buses)}
@@ -191,11 +193,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--layout", choices=("rig", "classic"), default="rig")
     parser.add_argument("--ideal", action="store_true", help="every bench effect of the drives off")
+    parser.add_argument("--no-bank", action="store_true", help="the per-node path of the SYNC (no drives.bank)")
     args = parser.parse_args()
-    r = measure(args.drives, args.cycles, args.repeats, args.layout, ideal=args.ideal)
+    r = measure(args.drives, args.cycles, args.repeats, args.layout, ideal=args.ideal, bank=not args.no_bank)
     what = ("3 CAN FD buses, one 12-byte TPDO per drive" if args.layout == "rig"
             else "one classic bus, two TPDOs per drive")
-    effects = "ideal drives" if args.ideal else "every bench effect on"
+    effects = ("ideal drives" if args.ideal else "every bench effect on") + (", no bank" if args.no_bank else "")
     print(f"{args.drives} drives ({effects}), lockstep, {what}; {args.repeats} x {args.cycles} cycles, medians "
           "of batches of 100, per drive:")
     print(f"  SYNC poll (sample, TPDOs, latched RPDO, torque; no load steps): {r['sync_poll_us']:6.2f} us")

@@ -8,7 +8,9 @@ twice per 0.5 ms cycle), so the per-frame and per-node work is kept to a few att
 popped from the in-process bus's own queue and handed over without a copy, routes are built once per COB-ID
 change, a node is ticked only when its `tick_due_s` or SYNC deadline has come (and no node is looked at
 before the earliest of them), and the frames the nodes of a bus send while they handle a SYNC go out in one
-`send_many` call. Call the nodes only from the polling thread: while a node handles a SYNC its `send` points
+`send_many` call; on such a bus of `EmulatedDrive`s with bench axes the SYNC is one step of a
+`drives.bank.SyncBank` (one built with each route table), which takes the per-node path for any drive not in the
+plain cyclic configuration. Call the nodes only from the polling thread: while a node handles a SYNC its `send` points
 at the batch, and a frame another thread sent through it then would join the batch or, sent just as the batch
 goes out, be lost.
 """
