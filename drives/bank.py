@@ -94,6 +94,31 @@ class SyncBank:
         self._follows: list[tuple[Any, Any, int]] = []  # (drive, axis, outputs offset) of this SYNC's CST steps
         self._hold()
 
+    def handler(self, per_node: Handler, starts_cycle: Callable[[FrameData, float], bool],
+                send_batch: Callable[[list[can.Message], list[tuple[Any, int]]], None], failed: Failed,
+                what: str) -> Handler:
+        """The bus's SYNC handler (the emulator's fan-out): `run` while every drive's `send` is its own, else
+        `per_node` (the emulator's batched per-node fan-out) for that SYNC. `starts_cycle(data, now_s)` counts a
+        SYNC (False: one of a length no node takes, which its nodes had), `send_batch(batch, marks)` sends the
+        frames of the bus."""
+        run = self.run
+        sends = tuple((m[1], m[2]) for m in self.plan)  # (drive, its own send)
+
+        def fan_out_bank(data: FrameData, now_s: float) -> None:
+            for d, own_send in sends:
+                if d.send is not own_send:
+                    per_node(data, now_s)
+                    return
+            if not starts_cycle(data, now_s):
+                return
+            batch: list[can.Message] = []
+            marks: list[tuple[Any, int]] = []
+            run(data, now_s, batch, marks, failed, what)
+            if batch:
+                send_batch(batch, marks)
+
+        return fan_out_bank
+
     def _hold(self) -> None:
         """Every axis's state into its row of the bank's arrays (at the start, and again if another bank of the
         same drives took them since: the emulator builds one per route table)."""

@@ -17,6 +17,7 @@ goes out, be lost.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -139,6 +140,28 @@ class _Lane:
         # delivered nothing (so its frames can go again one by one); None: one send each
         self.send_many: Callable[[list[can.Message]], None] | None = (
             bus.send_many if isinstance(bus, BatchBus) and bus.atomic_send_many else None)
+
+
+def send_batch(send_many: Callable[[list[can.Message]], None], send: Callable[[can.Message], None],
+               batch: list[can.Message], marks: list[tuple[Node, int]],
+               failed: Callable[[Node, Exception, str], None]) -> None:
+    """One call for the batch; if it fails, each frame on its own, counted as the drive that sent it counts a
+    failed send (CAN, OS and value errors; anything else is a handler error, reported through `failed`)."""
+    try:
+        send_many(batch)
+        return
+    except Exception:
+        pass
+    start = 0
+    for d, end in marks:
+        for msg in batch[start:end]:
+            try:
+                send(msg)
+            except (can.CanError, OSError, ValueError):
+                d.counters.send_errors += 1
+            except Exception as err:
+                failed(d, err, "send")
+        start = end
 
 
 class DriveEmulator:
@@ -285,8 +308,12 @@ class DriveEmulator:
             isinstance(d, SlaveNode) and own == bus_send for _, d, own in plan)
         if batched and bank.bankable(targets):
             assert send_many is not None
-            return self._bank_fan_out(lane, send_many, bus_send, what, wrong_length,
-                                      bank.SyncBank(targets))  # type: ignore[arg-type]
+            sync_bank = bank.SyncBank(targets)  # type: ignore[arg-type]
+            per_node = self._batched(lane, send_many, bus_send, what, wrong_length,
+                                     tuple((m[0], m[1], m[2]) for m in sync_bank.plan))
+            return sync_bank.handler(per_node, functools.partial(self._starts_cycle, lane, wrong_length),
+                                     functools.partial(send_batch, send_many, bus_send, failed=self._handler_failed),
+                                     self._handler_failed, what)
 
         if not batched:
             def fan_out(data: FrameData, now_s: float) -> None:
@@ -356,53 +383,9 @@ class DriveEmulator:
 
         return fan_out_batched
 
-    def _bank_fan_out(self, lane: _Lane, send_many: Callable[[list[can.Message]], None],
-                      bus_send: Callable[[can.Message], None], what: str,
-                      wrong_length: Callable[[FrameData, float], bool], sync_bank: bank.SyncBank) -> Handler:
-        """The SYNC of a bus of `EmulatedDrive`s as `_sync_fan_out`'s batched handler, the drives' steps done
-        by `drives.bank.SyncBank` while every drive's `send` is its own (a replaced `send` makes that SYNC take
-        the batched per-node path)."""
-        plan = sync_bank.plan
-        per_node = self._batched(lane, send_many, bus_send, what, wrong_length, tuple((m[0], m[1], m[2]) for m in plan))
-        run = sync_bank.run
-        starts_cycle = self._starts_cycle
-        sends = tuple((m[1], m[2]) for m in plan)  # (drive, its own send)
-        failed = self._handler_failed
-
-        def fan_out_bank(data: FrameData, now_s: float) -> None:
-            for d, own_send in sends:
-                if d.send is not own_send:
-                    per_node(data, now_s)
-                    return
-            if not starts_cycle(lane, wrong_length, data, now_s):
-                return
-            batch: list[can.Message] = []
-            marks: list[tuple[Node, int]] = []
-            run(data, now_s, batch, marks, failed, what)
-            if batch:
-                self._send_batch(send_many, bus_send, batch, marks)
-
-        return fan_out_bank
-
     def _send_batch(self, send_many: Callable[[list[can.Message]], None], send: Callable[[can.Message], None],
                     batch: list[can.Message], marks: list[tuple[Node, int]]) -> None:
-        """One call for the batch; if it fails, each frame on its own, counted as the drive that sent it
-        counts a failed send (CAN, OS and value errors; anything else is a handler error)."""
-        try:
-            send_many(batch)
-            return
-        except Exception:
-            pass
-        start = 0
-        for d, end in marks:
-            for msg in batch[start:end]:
-                try:
-                    send(msg)
-                except (can.CanError, OSError, ValueError):
-                    d.counters.send_errors += 1
-                except Exception as err:
-                    self._handler_failed(d, err, "send")
-            start = end
+        send_batch(send_many, send, batch, marks, self._handler_failed)
 
     def _handler_failed(self, d: Node, err: Exception, what: str) -> None:
         d.tick_due_s = -math.inf  # its deadlines may be half updated: tick it at the next poll
