@@ -40,6 +40,7 @@ from drives.schedule import EPS_S, TickSchedule
 from drives.sdo_server import SdoServer
 from drives.sync import SyncConsumer
 from drives.templates import load_template
+from hilgate.canframe import Frame
 from hilgate.errors import ConfigError
 
 _BOOTUP = b"\x00"
@@ -52,32 +53,11 @@ _SEND_ERRORS = (can.CanError, OSError, ValueError)
 
 
 
-class _TxMessage(can.Message):
-    """The `can.Message` a node sends (standard id, data frame), built by `SlaveNode._send_frame`: the class
-    call of a `can.Message` (keyword parsing, checks) costs more than the frame's whole handling otherwise."""
-
-    __slots__ = ()
-
-
-_new_object = object.__new__
-
-
 def new_tx_message(cob_id: int, data: bytes, fd: bool) -> can.Message:
-    """The frame a node sends: every slot set - what `can.Message(arbitration_id=cob_id, data=data,
-    is_extended_id=False, is_fd=fd, bitrate_switch=fd)` holds, `is_rx` False - without the class call."""
-    msg = _new_object(_TxMessage)
-    msg.timestamp = 0.0
-    msg.arbitration_id = cob_id
-    msg.is_extended_id = False
-    msg.is_remote_frame = False
-    msg.is_error_frame = False
-    msg.channel = None
-    msg.is_fd = fd
+    """The frame a node sends: what `can.Message(arbitration_id=cob_id, data=data, is_extended_id=False,
+    is_fd=fd, bitrate_switch=fd)` holds, `is_rx` False, without the class's keyword parsing and checks."""
+    msg = Frame(cob_id, bytearray(data), fd, fd)
     msg.is_rx = False
-    msg.bitrate_switch = fd
-    msg.error_state_indicator = False
-    msg.data = bytearray(data)
-    msg.dlc = len(data)
     return msg
 
 

@@ -324,3 +324,16 @@ def test_a_second_bank_of_the_same_drives_takes_their_state_over() -> None:
         assert axis.rows[0].base is not arrays[0]
     finally:
         rig.close()
+
+
+def test_a_bench_drive_has_its_kernels_compiled_when_it_is_built() -> None:
+    """Before any frame: every kernel of drives.axis_kernels compiled for its signatures, and a call that matches
+    none raises instead of compiling in a cycle."""
+    from hilgate import compiled
+
+    _axis(EffectsServoAxis, DriveParameters(), 1)
+    kernels = [k for k in compiled.REGISTRY if k.name.rpartition(".")[0] == "drives.axis_kernels"]
+    assert {k.name.rpartition(".")[2] for k in kernels} >= {"sample_rows", "follow_rows", "set_period", "encoder"}
+    for k in kernels:
+        assert len(k.dispatcher.signatures) >= len(k.signatures), k.name
+        assert not k.dispatcher._can_compile, k.name
