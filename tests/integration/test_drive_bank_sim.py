@@ -12,7 +12,7 @@ import numpy as np
 from hilgate.cli import main
 
 
-def _record(out: Path) -> tuple[dict, np.ndarray]:
+def _record(out: Path) -> tuple[dict[str, object], np.ndarray]:
     meta = json.loads((out / "record.json").read_text())
     dtype = np.dtype([(name, kind, tuple(shape)) for name, kind, shape in meta["fields"]])
     return meta, np.fromfile(out / "record.bin", dtype=dtype)
@@ -30,8 +30,9 @@ def test_a_sim_run_is_the_same_with_the_bank_and_without_it(tmp_path: Path) -> N
     meta, rows = _record(bank)
     _, other = _record(per_node)
     assert len(rows) > 500 and len(rows) == len(other)
-    timings = [name for name in rows.dtype.names if name.endswith("_ns")]  # wall-clock times of the cycle
+    names = rows.dtype.names or ()
+    timings = [name for name in names if name.endswith("_ns")]  # wall-clock times of the cycle
     assert timings
-    for name in rows.dtype.names:
+    for name in names:
         if name not in timings:
             assert np.array_equal(rows[name], other[name], equal_nan=rows[name].dtype.kind == "f"), name
