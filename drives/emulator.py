@@ -8,13 +8,16 @@ twice per 0.5 ms cycle), so the per-frame and per-node work is kept to a few att
 popped from the in-process bus's own queue and handed over without a copy, routes are built once per COB-ID
 change, a node is ticked only when its `tick_due_s` or SYNC deadline has come (and no node is looked at
 before the earliest of them), and the frames the nodes of a bus send while they handle a SYNC go out in one
-`send_many` call. Call the nodes only from the polling thread: while a node handles a SYNC its `send` points
+`send_many` call; on such a bus of `EmulatedDrive`s with bench axes the SYNC is one step of a
+`drives.bank.SyncBank` (one built with each route table), which takes the per-node path for any drive not in the
+plain cyclic configuration. Call the nodes only from the polling thread: while a node handles a SYNC its `send` points
 at the batch, and a frame another thread sent through it then would join the batch or, sent just as the batch
 goes out, be lost.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -23,6 +26,7 @@ from typing import Any, Protocol
 
 import can
 
+from drives import bank
 from drives.protocol import COB_HEARTBEAT_BASE, COB_TIME, FrameData, Handler
 from drives.schedule import TickSchedule
 from drives.slave import SlaveNode
@@ -136,6 +140,28 @@ class _Lane:
         # delivered nothing (so its frames can go again one by one); None: one send each
         self.send_many: Callable[[list[can.Message]], None] | None = (
             bus.send_many if isinstance(bus, BatchBus) and bus.atomic_send_many else None)
+
+
+def send_batch(send_many: Callable[[list[can.Message]], None], send: Callable[[can.Message], None],
+               batch: list[can.Message], marks: list[tuple[Node, int]],
+               failed: Callable[[Node, Exception, str], None]) -> None:
+    """One call for the batch; if it fails, each frame on its own, counted as the drive that sent it counts a
+    failed send (CAN, OS and value errors; anything else is a handler error, reported through `failed`)."""
+    try:
+        send_many(batch)
+        return
+    except Exception:
+        pass
+    start = 0
+    for d, end in marks:
+        for msg in batch[start:end]:
+            try:
+                send(msg)
+            except (can.CanError, OSError, ValueError):
+                d.counters.send_errors += 1
+            except Exception as err:
+                failed(d, err, "send")
+        start = end
 
 
 class DriveEmulator:
@@ -280,15 +306,19 @@ class DriveEmulator:
         plan = tuple((handler, d, d.send) for handler, d in targets)
         batched = send_many is not None and all(
             isinstance(d, SlaveNode) and own == bus_send for _, d, own in plan)
+        if batched and bank.bankable(targets):
+            assert send_many is not None
+            sync_bank = bank.SyncBank(targets)  # type: ignore[arg-type]
+            per_node = self._batched(lane, send_many, bus_send, what, wrong_length,
+                                     tuple((m[0], m[1], m[2]) for m in sync_bank.plan))
+            return sync_bank.handler(per_node, functools.partial(self._starts_cycle, lane, wrong_length),
+                                     functools.partial(send_batch, send_many, bus_send, failed=self._handler_failed),
+                                     self._handler_failed, what)
 
         if not batched:
             def fan_out(data: FrameData, now_s: float) -> None:
-                if wrong_length(data, now_s):
+                if not self._starts_cycle(lane, wrong_length, data, now_s):
                     return
-                if lane.sync_seen > self.counters.cycles:  # the next cycle's SYNC: step the set just completed
-                    self._complete_cycles(now_s)
-                lane.sync_seen += 1
-                self._syncs_seen += 1
                 for handler, d in targets:
                     try:
                         handler(data, now_s)
@@ -297,18 +327,34 @@ class DriveEmulator:
 
             return fan_out
 
+        return self._batched(lane, send_many, bus_send, what, wrong_length, plan)
+
+    def _starts_cycle(self, lane: _Lane, wrong_length: Callable[[FrameData, float], bool], data: FrameData,
+                      now_s: float) -> bool:
+        """A SYNC on the lane: False for one of a length no node takes (its nodes had it, it counts for no
+        cycle); else counted, after stepping the set of the lane's last SYNC if it is complete but not yet
+        stepped (across processes: a fast gateway's SYNC arrives during the poll that completed the set: the
+        plant steps first, so that these drives sample the state after it, as in one process)."""
+        if wrong_length(data, now_s):
+            return False
+        if lane.sync_seen > self.counters.cycles:
+            self._complete_cycles(now_s)
+        lane.sync_seen += 1
+        self._syncs_seen += 1
+        return True
+
+    def _batched(self, lane: _Lane, send_many: Callable[[list[can.Message]], None] | None,
+                 bus_send: Callable[[can.Message], None], what: str,
+                 wrong_length: Callable[[FrameData, float], bool],
+                 plan: tuple[tuple[Handler, Node, Callable[[can.Message], None]], ...]) -> Handler:
+        """`_sync_fan_out`'s handler for a bus that takes a batch: each drive's handler with its `send`
+        pointed at the batch."""
         assert send_many is not None
+        starts_cycle = self._starts_cycle
 
         def fan_out_batched(data: FrameData, now_s: float) -> None:
-            if wrong_length(data, now_s):
+            if not starts_cycle(lane, wrong_length, data, now_s):
                 return
-            # A SYNC of the next cycle while the set of this lane's last SYNC is complete but not yet stepped
-            # (across processes: a fast gateway's SYNC arrives during the poll that completed the set): the
-            # plant steps first, so that these drives sample the state after it, as in one process.
-            if lane.sync_seen > self.counters.cycles:
-                self._complete_cycles(now_s)
-            lane.sync_seen += 1
-            self._syncs_seen += 1
             batch: list[can.Message] = []
             collect = batch.append
             marks: list[tuple[Node, int]] = []  # (drive, len(batch) after it): who sent which frames
@@ -339,23 +385,7 @@ class DriveEmulator:
 
     def _send_batch(self, send_many: Callable[[list[can.Message]], None], send: Callable[[can.Message], None],
                     batch: list[can.Message], marks: list[tuple[Node, int]]) -> None:
-        """One call for the batch; if it fails, each frame on its own, counted as the drive that sent it
-        counts a failed send (CAN, OS and value errors; anything else is a handler error)."""
-        try:
-            send_many(batch)
-            return
-        except Exception:
-            pass
-        start = 0
-        for d, end in marks:
-            for msg in batch[start:end]:
-                try:
-                    send(msg)
-                except (can.CanError, OSError, ValueError):
-                    d.counters.send_errors += 1
-                except Exception as err:
-                    self._handler_failed(d, err, "send")
-            start = end
+        send_batch(send_many, send, batch, marks, self._handler_failed)
 
     def _handler_failed(self, d: Node, err: Exception, what: str) -> None:
         d.tick_due_s = -math.inf  # its deadlines may be half updated: tick it at the next poll
