@@ -3,9 +3,9 @@ clock. It owns the on-disk cache directory (chosen before numba is imported: NUM
 unit file sets it, else systemd's $CACHE_DIRECTORY of a unit with `CacheDirectory=hilgate`, writable by the
 service user even with a read-only install, else $XDG_CACHE_HOME/hilgate/numba or ~/.cache/hilgate/numba, else
 $TMPDIR/hilgate-numba-UID; never the package directory, numba's default, so that a read-only install and a
-checkout behave alike; a writable directory is seeded with the files of the read-only candidates before it, and
-kernels are compiled in memory at every start when none is writable; code for a generic CPU, so that a cache is
-valid on every machine or VM that shares it), the `kernel` decorator of every per-cycle kernel of the
+checkout behave alike; a writable directory is seeded with this installation's files of the read-only candidates
+before it, and kernels are compiled in memory at every start when none is writable; code for a generic CPU, so
+that a cache is valid on every machine or VM that shares it), the `kernel` decorator of every per-cycle kernel of the
 machines (nopython, cached on disk, no fast-math, so that results are IEEE-exact up to the order of operations; the
 GIL kept: a kernel of a few microseconds gains nothing from releasing it and would hand the cycle's thread to
 another one mid-cycle), their registry and signatures, `f64` (an argument as the kernels take it), `compile_all`
@@ -18,6 +18,7 @@ anything inside a cycle.
 from __future__ import annotations
 
 import gc
+import hashlib
 import os
 import shutil
 import tempfile
@@ -26,6 +27,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+_ROOT = Path(os.path.abspath(__file__)).parent.parent  # holds the packages below (unresolved, as numba sees it)
+_PACKAGES = ("hilgate", "drives", "plant")
 
 
 def _writable_dir(path: Path) -> bool:
@@ -38,20 +42,42 @@ def _writable_dir(path: Path) -> bool:
     return True
 
 
-def _seed(target: Path, seeds: list[Path]) -> None:
+def _source_cache_dirs(root: Path = _ROOT) -> frozenset[str]:
+    """The names of the cache subdirectories numba uses for this installation's sources: a source file's
+    kernels are kept under NUMBA_CACHE_DIR in `<its directory's name>_<sha1 of that directory's absolute
+    path>` (numba's user-provided cache locator), one per package directory of hilgate, drives and plant."""
+    names: set[str] = set()
+    for pkg in _PACKAGES:
+        for dirpath, _dirs, _files in os.walk(root / pkg):
+            path = os.path.abspath(dirpath)
+            names.add(f"{os.path.basename(path)}_{hashlib.sha1(path.encode()).hexdigest()}")
+    return frozenset(names)
+
+
+def _seed(target: Path, seeds: list[Path], wanted: frozenset[str] | None = None) -> None:
     """Copy into the cache directory `target` the cache files of read-only caches it lacks (a read-only
     home's warm cache, e.g. inside a VM sharing the host's file system read-only): numba can load only from a
-    writable directory."""
+    writable directory. Only the subdirectories of this installation's sources are copied (`wanted`, default
+    `_source_cache_dirs()`): a home cache shared by many checkouts holds theirs too (94 MB in 3040 files against
+    3.6 MB in 145 of one checkout, measured), and copying them all at every start inside an emulated VM took
+    minutes."""
+    names = _source_cache_dirs() if wanted is None else wanted
     for seed in seeds:
         try:
-            for src in seed.rglob("*"):
-                dst = target / src.relative_to(seed)
-                if src.is_dir():
-                    dst.mkdir(parents=True, exist_ok=True)
-                elif not dst.exists():
-                    shutil.copy2(src, dst)
+            subdirs = [d for d in seed.iterdir() if d.name in names and d.is_dir()]
         except OSError:
             continue
+        for sub in subdirs:
+            try:
+                for src in sub.rglob("*"):
+                    dst = target / src.relative_to(seed)
+                    if src.is_dir():
+                        dst.mkdir(parents=True, exist_ok=True)
+                    elif not dst.exists():
+                        dst.parent.mkdir(parents=True, exist_ok=True)
+                        shutil.copy2(src, dst)
+            except OSError:
+                continue
 
 
 def choose_cache_dir(env: dict[str, str] | os._Environ[str] = os.environ) -> Path | None:

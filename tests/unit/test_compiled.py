@@ -65,7 +65,7 @@ def test_a_writable_cache_is_seeded_from_the_read_only_ones_before_it(tmp_path: 
     target = tmp_path / "tmp-cache"
     (target / "hilgate" / "machines").mkdir(parents=True)
     (target / "hilgate" / "machines" / "kernels.f-1.py311.nbi").write_bytes(b"newer index")
-    compiled._seed(target, [seed])
+    compiled._seed(target, [seed], frozenset({"hilgate"}))
     assert (target / "hilgate" / "machines" / "kernels.f-1.py311.1.nbc").read_bytes() == b"code"
     assert (target / "hilgate" / "machines" / "kernels.f-1.py311.nbi").read_bytes() == b"newer index"  # kept
 
@@ -138,3 +138,31 @@ def test_a_kernel_declared_with_another_return_type_than_it_compiles_to_is_refus
             compiled.compile_all((__name__,))
     finally:
         compiled.REGISTRY.remove(bad)
+
+
+def test_the_cache_names_of_the_sources_are_numbas_own() -> None:
+    from numba.core.caching import UserProvidedCacheLocator
+
+    from hilgate.fieldbus import kernels as fieldbus_kernels
+    from hilgate.machines.hybrid import kernels as hybrid_kernels
+
+    names = compiled._source_cache_dirs()
+    for mod in (hybrid_kernels, fieldbus_kernels, compiled):
+        assert UserProvidedCacheLocator.get_suitable_cache_subpath(mod.__file__) in names
+
+
+def test_a_read_only_cache_seeds_only_the_kernels_of_these_sources(tmp_path: Path) -> None:
+    seed = tmp_path / "seed"
+    ours = sorted(compiled._source_cache_dirs())[0]
+    (seed / ours).mkdir(parents=True)
+    (seed / ours / "k.nbi").write_bytes(b"index")
+    (seed / "kernels_0123456789abcdef").mkdir()  # another checkout's kernels
+    (seed / "kernels_0123456789abcdef" / "k.nbi").write_bytes(b"other")
+    target = tmp_path / "cache"
+    target.mkdir()
+    compiled._seed(target, [seed])
+    assert (target / ours / "k.nbi").read_bytes() == b"index"
+    assert not (target / "kernels_0123456789abcdef").exists()
+    (target / ours / "k.nbi").write_bytes(b"newer")  # a file the target has already is kept
+    compiled._seed(target, [seed])
+    assert (target / ours / "k.nbi").read_bytes() == b"newer"
