@@ -56,7 +56,6 @@ from drives.axis_kernels import (
 )
 from drives.drive import EmulatedDrive
 from drives.protocol import FrameData, Handler, NmtState
-from drives.slave import new_tx_message
 
 _OPERATIONAL = NmtState.OPERATIONAL
 
@@ -140,8 +139,8 @@ class SyncBank:
         n = len(data)
         plain = self._plain
         # the SYNC watch and the load of every plain drive (a drive that is not plain is sampled by its own path):
-        # SyncConsumer.on_sync of an operational node whose SYNC is well formed and watched
-        for i, (_, d, _, sync, pdo, counters, axis, _, j, _) in enumerate(plan):
+        # (SyncConsumer.on_sync of an operational node whose SYNC is well formed and watched)
+        for i, (_, d, _, sync, pdo, _, axis, _, j, _) in enumerate(plan):
             if not (d.nmt_state is _OPERATIONAL and n == sync.length and not sync.length_error and not sync.lost
                     and pdo.every_sync is not None and not pdo.latched):
                 plain[i] = False
@@ -149,11 +148,7 @@ class SyncBank:
                 continue
             plain[i] = True
             d.now_s = now_s
-            counters.sync_rx += 1
-            deadline_s = now_s + sync.timeout_s
-            if deadline_s < sync.deadline_s:
-                d.schedule.poke = True
-            sync.deadline_s = deadline_s
+            sync.watch(now_s)
             try:
                 ins[j + IN_ANGLE], ins[j + IN_VELOCITY] = axis.load_read()
                 ins[j + IN_READ_OK] = 1.0
@@ -164,7 +159,7 @@ class SyncBank:
                 m[6].refill_blocks()
         collect = batch.append
         follows = self._follows
-        for i, (handler, d, own_send, _, pdo, counters, axis, follow, j, k) in enumerate(plan):
+        for i, (handler, d, own_send, _, pdo, _, axis, follow, j, k) in enumerate(plan):
             d.send = collect  # (what the node sends besides its TPDOs in this step - an EMCY - joins the batch)
             try:
                 if not plain[i]:
@@ -172,17 +167,7 @@ class SyncBank:
                 else:
                     if not axis.finish_sample(outs[k + OUT_STATUS], outs[k + OUT_POSITION], outs[k + OUT_SPEED]):
                         d._input_failed()
-                    # PdoEngine.on_sync with its TPDOs planned for every SYNC, then the lone latched RPDO
-                    fd = d.fd
-                    for cob_id, pack, values, sample in pdo.every_sync:
-                        counters.tpdo_tx += 1
-                        collect(new_tx_message(cob_id, pack(*values(axis)) if pack is not None else sample(), fd))
-                    pending = pdo.pending
-                    if pending is not None:
-                        pdo.pending = None
-                        lone = pdo.lone
-                        if lone is not None:
-                            lone.apply(pending)
+                    pdo.on_sync()  # its TPDOs (into the batch: `send` is `collect`), then the latched RPDO
                     if d._outputs == follow:  # cyclic synchronous torque: in the kernel call below
                         ins[j + IN_TARGET] = axis.target_torque
                         ins[j + IN_FOLLOW] = 1.0

@@ -130,6 +130,16 @@ class SyncConsumer:
             self.deadline_s = now_s + self.timeout_s
             self._node.schedule.poke = True
 
+    def watch(self, now_s: float) -> None:
+        """A SYNC processed at `now_s`: counted, and the watch's deadline moved on (the node's schedule poked
+        when that starts the watch, i.e. brings the deadline earlier)."""
+        node = self._node
+        node.counters.sync_rx += 1
+        deadline_s = now_s + self.timeout_s
+        if deadline_s < self.deadline_s:
+            node.schedule.poke = True
+        self.deadline_s = deadline_s
+
     def on_sync(self, data: FrameData, now_s: float) -> None:
         """A SYNC (inside the cycle): counted and watched; in OPERATIONAL the synchronous step."""
         node = self._node
@@ -141,12 +151,7 @@ class SyncConsumer:
         if nmt is _STOPPED:
             counters.ignored += 1
             return
-        counters.sync_rx += 1
-        deadline_s = now_s + self.timeout_s
-        earlier = deadline_s < self.deadline_s  # (the watch starts)
-        self.deadline_s = deadline_s
-        if earlier:
-            node.schedule.poke = True
+        self.watch(now_s)
         if self.lost:
             self.lost = False
             node._connection_restored(EmcyCode.COMMUNICATION, now_s)
