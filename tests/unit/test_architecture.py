@@ -19,6 +19,11 @@ MAX_MODULE_LINES = 800
 MAX_CLASS_LINES = 400
 
 
+def _fresh_interpreter(code: str) -> subprocess.CompletedProcess[str]:
+    """Run `code` in a new interpreter in the repository (what it imports is its own), raising if it fails."""
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+
+
 def _modules() -> dict[str, Path]:
     out = {}
     for pkg in PACKAGES:
@@ -141,7 +146,7 @@ def test_hilgate_run_imports_no_simulation_code(config: str) -> None:
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('drives', 'plant', 'mujoco')\n"
             "             or m in ('hilgate.rig.far_side', 'hilgate.rig.sim', 'hilgate.emulation'))\n"
             "print(code, ','.join(bad))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    out = _fresh_interpreter(code)
     assert out.stdout.split() == ["1"], out.stdout + out.stderr
 
 
@@ -158,7 +163,7 @@ def test_a_rig_of_one_machine_imports_nothing_of_the_other(config: str, other: t
             "assert machine(rig.rig.kind).kind == rig.rig.kind and rig.rig.kind in KINDS\n"
             "far_side_of(rig.rig.kind)\n"
             f"print(sorted(m for m in sys.modules if m.startswith({other!r})))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    out = _fresh_interpreter(code)
     assert out.stdout.split() == ["[]"], out.stdout + out.stderr
 
 
@@ -185,5 +190,5 @@ def test_the_command_lines_parser_imports_only_what_every_command_needs() -> Non
             "heavy = ('drives', 'plant', 'mujoco', 'numba', 'pinocchio', 'zenoh', 'matplotlib', 'hilgate.telemetry',\n"
             "         'hilgate.viz_messages', 'hilgate.scene', 'hilgate.rig.sim', 'hilgate.compiled')\n"
             "print(sorted(m for m in sys.modules if m.startswith(heavy)))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    out = _fresh_interpreter(code)
     assert out.stdout.split() == ["[]"], out.stdout + out.stderr
