@@ -15,6 +15,8 @@ instead of taking them for data frames.
 
 from __future__ import annotations
 
+import itertools
+import operator
 from collections import deque
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -49,6 +51,15 @@ class Frame(can.Message):
         self.error_state_indicator = False
         self.data = data
         self.dlc = len(data)
+
+
+def pop_all(queue: deque[can.Message]) -> list[can.Message]:
+    """The frames in `queue` now, oldest first, popped from its left (frames appended by another thread
+    meanwhile stay queued): one C-level pass, no per-frame bytecode."""
+    n = len(queue)
+    if not n:
+        return []
+    return list(map(operator.call, itertools.repeat(queue.popleft, n)))
 
 
 def make_message(

@@ -190,11 +190,21 @@ class CycleStats:
         self.compute_ns[i] = compute_ns
         self.lateness_ns[i] = lateness_ns
         self.period_ns[i] = period_ns
-        self.split("frames")[i] = frames_ns
-        self.split("task")[i] = task_ns
+        splits = self.split_ns
+        frames = splits.get("frames")
+        if frames is None:  # the first cycle: the two splits every cycle has, first in the summary
+            frames = self.split("frames")
+        frames[i] = frames_ns
+        task = splits.get("task")
+        if task is None:
+            task = self.split("task")
+        task[i] = task_ns
         if task_timings_ns is not None:
             for name, ns in task_timings_ns.items():
-                self.split(name)[i] = ns
+                arr = splits.get(name)
+                if arr is None:
+                    arr = self.split(name)
+                arr[i] = ns
         self.n = i + 1
 
     def summary(self) -> dict[str, Any]:

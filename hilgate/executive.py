@@ -160,11 +160,22 @@ class _HookSet:
 
     def __init__(self, hooks: Sequence[Hooks]) -> None:
         self.hooks = list(hooks)
-        self._timed = [(h, getattr(h, "split_name", None)) for h in self.hooks]
+        self._split_names = [getattr(h, "split_name", None) for h in self.hooks]
         self.idle = [f for f in (getattr(h, "on_idle", None) for h in self.hooks) if callable(f)]
+        # per hook: its on_cycle and its own split's array (None: timed only with the others), and the "hooks"
+        # array, for the CycleStats they were taken from (`_arrays`)
+        self._stats: CycleStats | None = None
+        self._timed: list[tuple[Callable[[int, float, Executive], None], np.ndarray | None]] = []
+        self._all: np.ndarray | None = None
+
+    def _arrays(self, s: CycleStats) -> None:
+        self._timed = [(h.on_cycle, None if name is None else s.split(name))
+                       for h, name in zip(self.hooks, self._split_names, strict=True)]
+        self._all = s.split("hooks")
+        self._stats = s
 
     def run(self, ex: Executive, now_s: float, i: int) -> None:
-        if not self._timed:
+        if not self.hooks:
             return
         s = ex.stats
         k = ex.k
@@ -172,15 +183,18 @@ class _HookSet:
             for h in self.hooks:
                 h.on_cycle(k, now_s, ex)
             return
-        th0 = time.perf_counter_ns()
-        for h, split in self._timed:
+        if s is not self._stats:
+            self._arrays(s)
+        clock = time.perf_counter_ns
+        th0 = clock()
+        for on_cycle, split in self._timed:
             if split is None:
-                h.on_cycle(k, now_s, ex)
+                on_cycle(k, now_s, ex)
             else:
-                t_h = time.perf_counter_ns()
-                h.on_cycle(k, now_s, ex)
-                s.split(split)[i] = time.perf_counter_ns() - t_h
-        s.split("hooks")[i] = time.perf_counter_ns() - th0
+                t_h = clock()
+                on_cycle(k, now_s, ex)
+                split[i] = clock() - t_h
+        self._all[i] = clock() - th0  # type: ignore[index]  # set with _stats
 
     def run_idle(self, stats: CycleStats) -> None:
         """The hooks' `on_idle`, their time summed into `stats.idle_ns`."""
@@ -272,6 +286,8 @@ class Executive:
         self._t_sync_ns = 0
         self._last_begin_ns = 0
         self._send_errors_seen = 0
+        # the master tells whether every TPDO came this cycle (hilgate.fieldbus.master.Master.tpdo_all_fresh)
+        self._fresh_flag = hasattr(master, "tpdo_all_fresh")
         # frame-loss tolerance: cycles with a missing TPDO in the sliding window, per node
         self.loss = LossWindow(len(master.nodes), window_cycles=tpdo_loss_window_cycles, max_missed=tpdo_loss_max)
         self.guards = list(guards)
@@ -558,16 +574,19 @@ class Executive:
             if is_fault and self.phase in (Phase.RUNNING, Phase.ENABLING, Phase.STOPPING):
                 self.fault(now_s, kind, text, node=ev.node_id, code=code)
         if self.phase in (Phase.RUNNING, Phase.ENABLING):
-            age = m.tpdo_age_cycles
-            worst = int(age.argmax())
-            if age[worst] > 0:  # a node without a fresh TPDO this cycle
-                missed = age > 0
-                self.counters["tpdo_missed"] += int(np.count_nonzero(missed))
-                self.loss.add(self.k, missed)
-            if age[worst] >= self.missing_tpdo_cycles:
-                nd = m.nodes[worst]
-                self.fault(now_s, "tpdo", f"no TPDO from node {nd.node_id} ({nd.name}) for "
-                           f"{int(age[worst])} cycles (limit {self.missing_tpdo_cycles})", node=nd.node_id)
+            # a master that says every node's TPDOs came this cycle (every age 0) spares the scan of the ages
+            if not (self._fresh_flag and m.tpdo_all_fresh):  # type: ignore[attr-defined]
+                age = m.tpdo_age_cycles
+                worst = int(age.argmax())
+                oldest = int(age[worst])
+                if oldest > 0:  # a node without a fresh TPDO this cycle
+                    missed = age > 0
+                    self.counters["tpdo_missed"] += int(np.count_nonzero(missed))
+                    self.loss.add(self.k, missed)
+                if oldest >= self.missing_tpdo_cycles:
+                    nd = m.nodes[worst]
+                    self.fault(now_s, "tpdo", f"no TPDO from node {nd.node_id} ({nd.name}) for "
+                               f"{oldest} cycles (limit {self.missing_tpdo_cycles})", node=nd.node_id)
             lossy, n_lost = self.loss.worst(self.k)
             if n_lost > self.loss.max_missed and self.phase in (Phase.RUNNING, Phase.ENABLING):
                 nd = m.nodes[lossy]
@@ -580,9 +599,10 @@ class Executive:
                     ax = m.axes[i]
                     self.fault(now_s, "limits", f"node {ax.node_id} ({ax.name}) " + self.limit_guard.describe(
                         i, float(m.position_rad[i]), float(m.velocity_rad_s[i])), node=ax.node_id)
-            if self.phase is Phase.RUNNING:
-                S = self._State402
-                for i, s in enumerate(m.state):
+            states = m.state
+            S = self._State402
+            if self.phase is Phase.RUNNING and states.count(S.OPERATION_ENABLED) != len(states):
+                for i, s in enumerate(states):
                     if s is not S.OPERATION_ENABLED:
                         ax = m.axes[i]
                         self.fault(now_s, "drive", f"node {ax.node_id} ({ax.name}) left OPERATION_ENABLED: "

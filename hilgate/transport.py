@@ -28,7 +28,7 @@ from typing import Any
 
 import can
 
-from hilgate.canframe import BatchBus, Frame, batch_io, drain, frame_id, make_message
+from hilgate.canframe import BatchBus, Frame, batch_io, drain, frame_id, make_message, pop_all
 from hilgate.errors import TransportError
 from hilgate.unixcan import UnixBus
 
@@ -226,12 +226,7 @@ class LoopbackBus(BatchBus):
     def receive_all(self) -> list[can.Message]:
         """Every message waiting now, oldest first, as one list (non-blocking; [] when none). Frames
         sent by another thread meanwhile stay queued for the next call."""
-        q = self._queue
-        n = len(q)
-        if not n:
-            return []
-        pop = q.popleft
-        return [pop() for _ in range(n)]
+        return pop_all(self._queue)
 
 
 class BufferedBus(BatchBus):
@@ -363,12 +358,7 @@ class BufferedBus(BatchBus):
 
     def receive_buffered(self) -> list[can.Message]:
         """Every frame already buffered (by an earlier `pull()`), oldest first; reads nothing new."""
-        q = self._queue
-        n = len(q)
-        if not n:
-            return []
-        pop = q.popleft
-        return [pop() for _ in range(n)]
+        return pop_all(self._queue)
 
 
 

@@ -224,6 +224,7 @@ class Axis402:
         "_cw_state",
         "_cw_wanted",
         "_cw",
+        "_steady",
     )
 
     def __init__(self, *, fault_reset_hold_cycles: int = 4) -> None:
@@ -238,6 +239,9 @@ class Axis402:
         self._cw_state = self.state  # (state, wanted) the cached controlword _cw is for
         self._cw_wanted = self.wanted
         self._cw = _NEXT[(self.state, self.wanted)]
+        # the controlword of every cycle until `request` or a change of state (None: work it out): set when
+        # it has no fault-reset bit, whose edge and hold change from cycle to cycle
+        self._steady: int | None = None
 
     def request(self, target: State402) -> None:
         """Ask for `target` (one of REQUESTABLE_STATES), acknowledging a latch. Raises ValueError for
@@ -248,6 +252,7 @@ class Axis402:
             self.cycles_since_request = 0
         self.wanted = target
         self.latched = False
+        self._steady = None
 
     def update(self, statusword: int) -> State402:
         """Take a new statusword; returns the decoded state."""
@@ -255,6 +260,7 @@ class Axis402:
         old = self.state
         new = self.state = _STATE_TABLE.get(statusword & 0x6F, State402.UNKNOWN)
         if new is not old:
+            self._steady = None
             if new in _FAULTED and old not in _FAULTED and old is not State402.UNKNOWN:
                 self.latched = True  # a new fault: no automatic reset
             elif old is State402.OPERATION_ENABLED and self.wanted is State402.OPERATION_ENABLED:
@@ -277,6 +283,10 @@ def next_controlwords(axes: Sequence[Axis402]) -> list[int]:
     append = out.append
     for ax in axes:
         ax.cycles_since_request += 1
+        cw = ax._steady
+        if cw is not None:  # nothing changed since a cycle without a fault reset: the same controlword
+            append(cw)
+            continue
         if ax.latched:
             cw = _HOLD
         else:
@@ -295,6 +305,7 @@ def next_controlwords(axes: Sequence[Axis402]) -> list[int]:
                     ax._reset_phase = 0  # still in fault after the hold: make a new edge
         else:
             ax._reset_phase = 0
+            ax._steady = cw
         ax.last_controlword = cw
         append(cw)
     return out

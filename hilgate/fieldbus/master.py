@@ -115,8 +115,8 @@ class Master:
     `velocity_rad_s`, `torque_actual_nm`, `statusword`, `state`, `torque_permille`, ...; `set_torque_nm`,
     `request_state`, `latched`. Per encoder (`encoders`): `lengths_m`, `steps`. Per node (updated by
     `collect`): `tpdo_age_cycles` (collect() calls since the oldest of its TPDOs was last received, counted
-    from NMT start), `nmt_state`, `heartbeat_expired`, `last_emcy`; `events` (typed, with now_s and node
-    id; `drain_events()`); `counters`.
+    from NMT start; `tpdo_all_fresh`: every one is 0), `nmt_state`, `heartbeat_expired`, `last_emcy`;
+    `events` (typed, with now_s and node id; `drain_events()`); `counters`.
     Per cycle: `send_sync(now_s)`, [nodes answer], `collect(now_s)`, [control law], `set_torque_nm`,
     `send_rpdos(now_s)`.
 
@@ -168,6 +168,7 @@ class Master:
         self.torque_permille, self.torque_invalid, self.torque_clipped = s.torque_permille, s.torque_invalid, \
             s.torque_clipped
         self._image_dirty = True  # a TPDO was stored since the last update (or none was done yet)
+        self.tpdo_all_fresh = False  # every node's TPDOs came in the last collect (every tpdo_age_cycles 0)
         self._grace_pending = False  # NMT start sent, no collect since (see Receiver.start_grace)
 
         self._sync_sends = [bus.send for bus in self.buses.values()]
@@ -432,17 +433,18 @@ class Master:
         self.ages.begin()
         if self.rx.drain(now_s):
             self._image_dirty = True
-        self.ages.end()
+        self.tpdo_all_fresh = self.ages.end()
         if self._image_dirty:  # the outputs change only when a TPDO was stored (or on the first call)
             self._image_dirty = False
             self.servo.update(now_s)
             if self.encoders.n:
                 self.encoders.update()
-        for i in self.heartbeats.check(now_s):
-            node = self.nodes[i]
-            self.counters["heartbeat_timeouts"] += 1
-            self._event(HeartbeatTimeoutEvent(now_s, node.node_id, node.name, self.heartbeats.last_s[i],
-                                              self.heartbeats.timeout_s[i]))
+        hb = self.heartbeats
+        if hb.arm_pending or now_s > hb.next_deadline:  # (the usual cycle: no deadline passed, nothing to arm)
+            for i in hb.check(now_s):
+                node = self.nodes[i]
+                self.counters["heartbeat_timeouts"] += 1
+                self._event(HeartbeatTimeoutEvent(now_s, node.node_id, node.name, hb.last_s[i], hb.timeout_s[i]))
 
     def _event(self, event: MasterEvent) -> None:
         if len(self.events) >= self.max_events:

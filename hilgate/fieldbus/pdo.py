@@ -447,9 +447,10 @@ AGE_NEVER = 1 << 40  # a TPDO age before the first TPDO
 class TpdoAges:
     """Per node of a process image: collect() calls since the oldest of its TPDOs was last received.
 
-    The receiver marks every stored TPDO: `stamps[slot] = stamp` (and counts `n_fresh`, the distinct slots
-    fresh this collect) between `begin()` and `end()`; `end()` ages every slot not marked and gives each
-    node the age of its oldest TPDO in `per_node`. The usual cycle (every TPDO came) costs one comparison.
+    The receiver marks every stored TPDO: `stamps[slot] = stamp` between `begin()` and `end()`; `end()`
+    counts the slots marked (`n_fresh`, the distinct slots fresh this collect), ages every slot not marked
+    and gives each node the age of its oldest TPDO in `per_node`. The usual cycle (every TPDO came) costs
+    one count and one comparison.
     `reset()` (NMT start) makes every age 0: ages count from there."""
 
     def __init__(self, image: ProcessImage, n_nodes: int) -> None:
@@ -489,13 +490,15 @@ class TpdoAges:
         self.stamp += 1
         self.n_fresh = 0
 
-    def end(self) -> None:
+    def end(self) -> bool:
+        """Ages the slots not marked since `begin()`; returns True when every TPDO came (every age is 0)."""
+        self.n_fresh = self.stamps.count(self.stamp)
         if self.n_fresh == self.n_slots:  # the usual cycle: every TPDO came, every age is 0
             if not self._zero:
                 self._slot_age_real.fill(0)
                 self.per_node.fill(0)
                 self._zero = True
-            return
+            return True
         self._zero = False
         age = self._slot_age
         np.add(self._slot_age_real, 1, out=self._slot_age_real)
@@ -509,3 +512,4 @@ class TpdoAges:
                 np.max(self._by_node, axis=1, out=self.per_node)
         else:
             np.max(age[self._node_slots], axis=1, out=self.per_node)
+        return False

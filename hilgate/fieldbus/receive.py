@@ -68,10 +68,10 @@ class Receiver:
         # on the missing-TPDO check, and its first heartbeat after the window is reported.
         self.grace_s = max((x.heartbeat_timeout_ms for x in self.nodes), default=0) * 1e-3
         self.grace_until_s = -1.0e300
-        # per bus: (its receive_all, non-PDO routes, TPDO spans by COB-ID: (image buffer, start, end, size,
+        # per bus: (its receive_all, non-PDO routes, TPDO spans by COB-ID: (image buffer, slice of it, size,
         # frame_size, slot), classic: a classical CAN bus, whose controllers cannot receive CAN FD frames)
         self._plan: list[tuple[Callable[[], list[can.Message]], dict[int, tuple[int, int]],
-                               dict[int, tuple[bytearray, int, int, int, int, int]], bool]] = []
+                               dict[int, tuple[bytearray, slice, int, int, int]], bool]] = []
         classic = set(classic_buses)
         for name, bus_io in io.items():
             routes: dict[int, tuple[int, int]] = {}
@@ -80,7 +80,10 @@ class Receiver:
                     routes[emcy_cob_id(node.node_id)] = (_EMCY, i)
                     routes[heartbeat_cob_id(node.node_id)] = (_HEARTBEAT, i)
                     routes[sdo_response_cob_id(node.node_id)] = (_SDO, i)
-            spans = {cob: (*image.tx_span(slot), slot) for cob, slot in image.tpdo_routes.get(name, {}).items()}
+            spans: dict[int, tuple[bytearray, slice, int, int, int]] = {}
+            for cob, slot in image.tpdo_routes.get(name, {}).items():
+                buffer, start, end, size, frame_size = image.tx_span(slot)
+                spans[cob] = (buffer, slice(start, end), size, frame_size, slot)
             self._plan.append((bus_io.receive_all, routes, spans, name in classic))
 
     def start_grace(self, now_s: float) -> None:
@@ -89,7 +92,7 @@ class Receiver:
 
     def drain(self, now_s: float) -> bool:
         """Every frame waiting on every bus; returns True when a TPDO was stored."""
-        n_rx = n_tpdo = n_unexpected = n_malformed = n_fresh = n_fd = 0
+        n_rx = n_tpdo = n_unexpected = n_malformed = n_fd = 0
         ages = self.ages
         stamps = ages.stamps
         stamp = ages.stamp
@@ -107,19 +110,17 @@ class Receiver:
                 span = spans.get(msg.arbitration_id)
                 if span is not None and not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id):
                     data = msg.data  # a TPDO: one length check, one copy into the image
-                    buffer, start, end, size, frame_size, slot = span
+                    buffer, where, size, frame_size, slot = span
                     n = len(data)
                     if n == size:
-                        buffer[start:end] = data
+                        buffer[where] = data
                     elif n == frame_size:  # CAN FD padding to the next valid data length
-                        buffer[start:end] = data[:size]
+                        buffer[where] = data[:size]
                     else:
                         n_malformed += 1
                         continue
                     n_tpdo += 1
-                    if stamps[slot] != stamp:
-                        stamps[slot] = stamp
-                        n_fresh += 1
+                    stamps[slot] = stamp  # fresh this collect (TpdoAges.end counts the slots marked)
                     continue
                 verdict = self._dispatch(routes, frame_id(msg), bytes(msg.data), now_s)
                 if verdict:
@@ -129,7 +130,6 @@ class Receiver:
                         n_malformed += 1
         counters = self.counters
         if n_tpdo:
-            ages.n_fresh += n_fresh
             counters["tpdo_rx"] += n_tpdo
         if n_rx:
             counters["frames_rx"] += n_rx

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable, Sequence
-from typing import Any
+from collections.abc import Callable, Iterator, Sequence
+from operator import getitem, mul
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -38,6 +39,7 @@ from hilgate.fieldbus.sdo import SdoClient
 from hilgate.fieldbus.waiter import Waiter
 
 MODE_CYCLIC_SYNCHRONOUS_TORQUE = 10  # 0x6060 value (CiA 402-2 table 35)
+_NONE = object()  # no array taken yet (what no caller can pass)
 _TWO_PI = 2.0 * math.pi
 
 # hot-path plans (precompiled at construction)
@@ -45,9 +47,10 @@ _SendMany = Callable[[Sequence[can.Message]], None]
 # pack_into, buffer, offset, axis, lo, hi
 _PairWriter = tuple[Callable[..., None], bytearray, int, int, int, int]
 _CwWriter = tuple[Callable[..., None], bytearray, int, int]  # pack_into, buffer, offset, axis
-# pack_into, buffer, start, end, axis, lo, hi, cob_id, fd
-_FastRpdo = tuple[Callable[..., None], bytearray, int, int, int, int, int, int, bool]
-_RpdoFrame = tuple[int, bool, bytearray, int, int]  # cob_id, fd, buffer, start, end
+# pack_into of the whole RPDO buffer, the buffer, its values (controlword, torque of each axis)
+_FastRpdo = tuple[Callable[..., None], bytearray, list[int]]
+# per bus: send_many, and per RPDO its COB-ID, image buffer, slice of it, FD flag
+_RpdoBus = tuple[_SendMany, list[int], list[bytearray], list[slice], list[bool]]
 
 
 class ServoAxes:
@@ -89,15 +92,23 @@ class ServoAxes:
         # the constants of the compiled torque conversion (hilgate.fieldbus.kernels.torque_permille)
         self._permille_per_nm = np.array([1e6 / a.rated_torque_mnm for a in self.axes])
         self._max_permille = np.array([float(a.max_torque_permille) for a in self.axes])
+        self._shape = (n,)
+        self._torque_in: Any = _NONE  # the last array set_torque_nm took as it was (a float64 C array)
         compile_all(("hilgate.fieldbus.kernels",))  # before any cycle
         self._enabled: list[bool] = [False] * n  # True where OPERATION_ENABLED
         self._prev_statusword: list[int] = [-1] * n
         self._rpdo_writers = self._compile_rpdo_writers()
-        by_bus: dict[str, list[_RpdoFrame]] = {}
+        # per bus: its send_many, and per RPDO its COB-ID, image buffer, slice of it and FD flag (CAN FD frames
+        # are sent with bit rate switching)
+        by_bus: dict[str, tuple[list[int], list[bytearray], list[slice], list[bool]]] = {}
         for i, slot in enumerate(image.rpdo_slots):
-            by_bus.setdefault(slot.bus, []).append((slot.cob_id, slot.fd, *image.rx_span(i)))
-        self._rpdo_plan: list[tuple[_SendMany, list[_RpdoFrame]]] = [
-            (send_many[name], plan) for name, plan in by_bus.items()]
+            buffer, start, end = image.rx_span(i)
+            cobs, buffers, slices, fds = by_bus.setdefault(slot.bus, ([], [], [], []))
+            cobs.append(slot.cob_id)
+            buffers.append(buffer)
+            slices.append(slice(start, end))
+            fds.append(slot.fd)
+        self._rpdo_plan: list[_RpdoBus] = [(send_many[name], *plan) for name, plan in by_bus.items()]
         self._rpdo_fast = self._compile_rpdo_fast_plan()
 
     # -- configuration stage (blocking, raises) --------------------------------------------------------
@@ -181,16 +192,23 @@ class ServoAxes:
         """Target torques (N.m, one per axis) for the next RPDOs, as per mille of 0x6076, clipped to
         0x6072. NaN/inf -> 0 and `torque_invalid` set. Returns False if any was invalid or the shape is
         wrong (then nothing changes)."""
+        t = torques
+        if t is not self._torque_in or t.shape != self._shape:  # not the array taken last time (as it is)
+            try:
+                t = f64(torques)
+            except (TypeError, ValueError):
+                self.counters["torque_invalid"] += self.n
+                return False
+            if t.shape != self._shape:
+                self.counters["torque_invalid"] += self.n
+                return False
         try:
-            t = f64(torques)
-        except (TypeError, ValueError):
-            self.counters["torque_invalid"] += self.n
-            return False
-        if t.shape != (self.n,):
-            self.counters["torque_invalid"] += self.n
-            return False
-        n_invalid, n_clipped = _torque_permille(t, self._permille_per_nm, self._max_permille, self.torque_permille,
-                                                self.torque_invalid, self.torque_clipped)
+            n_invalid, n_clipped = _torque_permille(t, self._permille_per_nm, self._max_permille,
+                                                    self.torque_permille, self.torque_invalid, self.torque_clipped)
+        except TypeError:  # the array taken last time changed its flags or type since (read-only...): a copy
+            self._torque_in = _NONE
+            return self.set_torque_nm(torques)
+        self._torque_in = torques if t is torques else _NONE  # the caller's own array: kept as checked
         if n_invalid:
             self.counters["torque_invalid"] += n_invalid
         if n_clipped:
@@ -239,64 +257,65 @@ class ServoAxes:
         cws = next_controlwords(self.axis402)
         torques = self.torque_permille.tolist()
         enabled = self._enabled
+        fast = self._rpdo_fast
+        packed = False
+        if fast is not None:  # every RPDO is controlword + torque of one axis, in one buffer: one pack call
+            pack_into, buffer, values = fast
+            values[0::2] = cws
+            values[1::2] = map(mul, torques, enabled)  # 0 where not OPERATION ENABLED
+            try:
+                pack_into(buffer, 0, *values)
+                packed = True
+            except struct.error:  # a torque outside its field (set around set_torque_nm): clipped below
+                pass
+        if not packed:  # any mapping: write each field into the image, clipped to its range
+            pairs, cw_only, torque_only = self._rpdo_writers
+            for pack_into, buffer, offset, a, lo, hi in pairs:
+                t = torques[a] if enabled[a] else 0
+                pack_into(buffer, offset, cws[a], hi if t > hi else lo if t < lo else t)
+            for pack_into, buffer, offset, a in cw_only:
+                pack_into(buffer, offset, cws[a])
+            for pack_into, buffer, offset, a, lo, hi in torque_only:
+                t = torques[a] if enabled[a] else 0
+                pack_into(buffer, offset, hi if t > hi else lo if t < lo else t)
         ok = True
         sent = 0
-        fast = self._rpdo_fast
-        if fast is not None:  # every RPDO is controlword + torque of one axis: write and frame it at once
-            for send_many, entries in fast:
-                frames: list[can.Message] = []
-                append = frames.append
-                for pack_into, buffer, start, end, a, lo, hi, cob, fd in entries:
-                    t = torques[a] if enabled[a] else 0
-                    pack_into(buffer, start, cws[a], hi if t > hi else lo if t < lo else t)
-                    append(Frame(cob, buffer[start:end], fd, fd))
-                n = send_frames(send_many, frames)
-                sent += n
-                ok = ok and n == len(frames)
-            return ok, sent
-        # any mapping: write the fields into the image, then send every RPDO's bytes
-        pairs, cw_only, torque_only = self._rpdo_writers
-        for pack_into, buffer, offset, a, lo, hi in pairs:
-            t = torques[a] if enabled[a] else 0
-            pack_into(buffer, offset, cws[a], hi if t > hi else lo if t < lo else t)
-        for pack_into, buffer, offset, a in cw_only:
-            pack_into(buffer, offset, cws[a])
-        for pack_into, buffer, offset, a, lo, hi in torque_only:
-            t = torques[a] if enabled[a] else 0
-            pack_into(buffer, offset, hi if t > hi else lo if t < lo else t)
-        for send_many, plan in self._rpdo_plan:
-            frames = []
-            append = frames.append
-            for cob, fd, buffer, start, end in plan:
-                append(Frame(cob, buffer[start:end], fd, fd))
+        for send_many, cobs, buffers, slices, fds in self._rpdo_plan:  # every RPDO's bytes, one batch per bus
+            frames: list[can.Message] = list(map(Frame, cobs, cast(Iterator[bytearray], map(getitem, buffers, slices)),
+                                                 fds, fds))
             n = send_frames(send_many, frames)
             sent += n
             ok = ok and n == len(frames)
         return ok, sent
 
     # -- plans --------------------------------------------------------------------------------------------
-    def _compile_rpdo_fast_plan(self) -> list[tuple[_SendMany, list[_FastRpdo]]] | None:
-        """The per-bus plan of `send_rpdos` when every RPDO holds exactly one axis's controlword followed
-        by its target torque (the default mapping): (send_many, [(pack_into, buffer, start, end, axis, lo,
-        hi, cob_id, fd)]). None for any other mapping (then the general path runs)."""
+    def _compile_rpdo_fast_plan(self) -> _FastRpdo | None:
+        """The one-call packing of `send_rpdos` when the RPDO image is one buffer of controlword + target
+        torque pairs, one per axis in axis order, back to back (the default mapping), and every torque set
+        through `set_torque_nm` (within +-0x6072) fits its field: (pack_into of the whole buffer, the buffer,
+        the list of its values: controlword then torque per axis). None for any other mapping (then the
+        field writers run)."""
         pairs, cw_only, torque_only = self._rpdo_writers
-        if cw_only or torque_only:
+        if cw_only or torque_only or not pairs:
             return None
-        at = {(id(buffer), offset): (pack_into, a, lo, hi) for pack_into, buffer, offset, a, lo, hi in pairs}
-        used = 0
-        fast: list[tuple[_SendMany, list[_FastRpdo]]] = []
-        for send_many, plan in self._rpdo_plan:
-            entries: list[_FastRpdo] = []
-            for cob, fd, buffer, start, end in plan:
-                writer = at.get((id(buffer), start))
-                # 0x6040 and 0x6071 are 16 bits each (compile_layout checks): 4 bytes, nothing else mapped
-                if writer is None or end - start != 4:
-                    return None
-                pack_into, a, lo, hi = writer
-                entries.append((pack_into, buffer, start, end, a, lo, hi, cob, fd))
-                used += 1
-            fast.append((send_many, entries))
-        return fast if used == len(pairs) else None
+        buffer = pairs[0][1]
+        # (byte offset, axis, the pair's struct format, torque range) in buffer order
+        by_offset = sorted((offset, a, cast(Any, pack_into).__self__.format, lo, hi)
+                           for pack_into, _, offset, a, lo, hi in pairs)
+        size = struct.calcsize(by_offset[0][2])
+        if (any(p[1] is not buffer for p in pairs) or len(buffer) != size * len(pairs)
+                or [x[0] for x in by_offset] != list(range(0, len(buffer), size))):
+            return None
+        formats = {x[2] for x in by_offset}
+        if len(formats) != 1:
+            return None
+        for _, a, _, lo, hi in by_offset:
+            if not lo <= -self.axes[a].max_torque_permille <= self.axes[a].max_torque_permille <= hi:
+                return None
+        if [x[1] for x in by_offset] != list(range(self.n)):
+            return None
+        pair_fmt = formats.pop().lstrip("<")
+        return struct.Struct("<" + pair_fmt * self.n).pack_into, buffer, [0] * (2 * self.n)
 
     def _compile_rpdo_writers(self) -> tuple[list[_PairWriter], list[_CwWriter], list[_PairWriter]]:
         """How each axis's controlword (0x6040) and target torque (0x6071) get into the RPDO image:

@@ -204,6 +204,45 @@ def test_next_controlwords_is_next_controlword_per_axis(ops: list[tuple[int, str
             assert [getattr(x, f) for f in Axis402.__slots__] == [getattr(y, f) for f in Axis402.__slots__]
 
 
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["request", "update", "cycle"]),
+            st.integers(0, len(_WORDS) - 1),
+        ),
+        max_size=300,
+    )
+)
+def test_the_steady_controlword_is_the_one_worked_out_afresh(ops: list[tuple[str, int]]) -> None:
+    """An axis repeats its last controlword while nothing changed (`_steady`); an axis that forgets it before
+    every cycle works each one out in full: both send the same controlwords and end in the same state."""
+    cached, fresh = Axis402(fault_reset_hold_cycles=3), Axis402(fault_reset_hold_cycles=3)
+    for op, k in ops:
+        for ax in (cached, fresh):
+            if op == "request":
+                ax.request(_TARGETS[k % len(_TARGETS)])
+            elif op == "update":
+                ax.update(_WORDS[k])
+        if op == "cycle":
+            fresh._steady = None
+            assert cached.next_controlword() == fresh.next_controlword()
+        fields = [f for f in Axis402.__slots__ if f != "_steady"]
+        assert [getattr(cached, f) for f in fields] == [getattr(fresh, f) for f in fields]
+
+
+def test_the_steady_controlword_is_kept_until_a_request_or_a_new_state() -> None:
+    ax = Axis402()
+    ax.request(S.OPERATION_ENABLED)
+    ax.update(0x0037)
+    assert ax._steady is None and ax.next_controlword() == 0x000F and ax._steady == 0x000F
+    ax.update(0x0037)  # the same state: kept
+    assert ax._steady == 0x000F and ax.next_controlword() == 0x000F
+    ax.update(0x0008)  # a fault: worked out again (latched: quick stop)
+    assert ax._steady is None and ax.next_controlword() == 0x0002 and ax._steady == 0x0002
+    ax.request(S.OPERATION_ENABLED)  # the fault reset: bit 7 changes from cycle to cycle, nothing kept
+    assert [ax.next_controlword() for _ in range(2)] == [0x0000, 0x0080] and ax._steady is None
+
+
 # ---------------------------------------------------------------- walks through a spec drive model
 class SpecDrive:
     """CiA 402-2 device control as a table of commands (table 28 bit patterns), independent of the code

@@ -146,6 +146,40 @@ def test_rpdo_bytes_for_any_mapping(rpdos: tuple, plain: bool) -> None:
         assert master.counters["rpdo_tx"] == len(want) and master.counters["send_errors"] == 0
 
 
+def test_rpdo_torque_outside_its_field_is_clipped_not_raised() -> None:
+    """A per-mille torque written into `torque_permille` around set_torque_nm, beyond the 16-bit field: the
+    one-call packing of the default mapping cannot take it; the RPDOs still go out, clipped to the field."""
+    axes = [axis_spec(f"m{i}", i + 1, "b0") for i in range(3)]
+    with started(axes) as (master, peers):
+        assert master.servo._rpdo_fast is not None
+        master.request_state(State402.OPERATION_ENABLED)
+        report_states(master, peers, [0x0037] * 3)
+        master.torque_permille[:] = [40000, -40000, 7]
+        assert master.send_rpdos(0.0) is True
+        got = {cob: data for cob, data, _ in drain(peers["b0"])}
+        assert got == {0x201: struct.pack("<Hh", 0x0F, 32767), 0x202: struct.pack("<Hh", 0x0F, -32768),
+                       0x203: struct.pack("<Hh", 0x0F, 7)}
+        master.torque_permille[:] = [1, 2, 3]  # and back to the one-call packing
+        assert master.send_rpdos(0.0) is True
+        assert [data for _, data, _ in drain(peers["b0"])] == [struct.pack("<Hh", 0x0F, t) for t in (1, 2, 3)]
+
+
+def test_set_torque_nm_takes_the_same_array_again_after_it_changed() -> None:
+    """The array of the last call is not checked again, unless it no longer is what the kernel takes."""
+    axes = [axis_spec(f"m{i}", i + 1, "b0") for i in range(3)]
+    with started(axes) as (master, _):
+        torques = np.array([0.5, -0.5, 0.25])
+        assert master.set_torque_nm(torques) is True
+        torques[0] = 0.1
+        assert master.set_torque_nm(torques) is True and master.torque_permille.tolist() == [200, -1000, 500]
+        torques.flags.writeable = False  # the kernel takes writeable arrays only: a copy is converted
+        assert master.set_torque_nm(torques) is True and master.torque_permille.tolist() == [200, -1000, 500]
+        torques.flags.writeable = True
+        torques[1] = 0.0
+        assert master.set_torque_nm(torques) is True and master.torque_permille.tolist() == [200, 0, 500]
+        assert master.set_torque_nm(np.array([0.5, 0.5])) is False  # the wrong shape: refused
+
+
 @pytest.mark.parametrize("plain", [False, True], ids=["loopback", "virtual"])
 def test_send_errors_are_counted_per_frame(plain: bool) -> None:
     axes = [axis_spec(f"m{i}", i + 1, "b0" if i < 2 else "b1") for i in range(3)]
@@ -163,12 +197,12 @@ def test_tpdo_ages_missing_repeated_and_malformed(plain: bool) -> None:
         bus = peers["b0"]
         never = master.tpdo_age_cycles[0]
         master.collect(0.0)
-        assert master.tpdo_age_cycles.tolist() == [never + 1] * 3
+        assert master.tpdo_age_cycles.tolist() == [never + 1] * 3 and master.tpdo_all_fresh is False
         all_tpdos = [(0x080 + 0x100 * k + n, bytes(6)) for n in (1, 2, 3) for k in (1, 2)]
         for cob, data in all_tpdos:
             bus.send(make_message(cob, data))
         master.collect(0.0)
-        assert master.tpdo_age_cycles.tolist() == [0, 0, 0]
+        assert master.tpdo_age_cycles.tolist() == [0, 0, 0] and master.tpdo_all_fresh is True
         for cycle in range(1, 4):  # axis 2 loses TPDO2; axis 1 sends TPDO1 twice, TPDO2 malformed
             for cob, data in all_tpdos:
                 if cob == 0x282:
@@ -178,7 +212,7 @@ def test_tpdo_ages_missing_repeated_and_malformed(plain: bool) -> None:
                     bus.send(make_message(cob, data))
             bus.send(make_message(0x182, bytes(6)))
             master.collect(0.0)
-            assert master.tpdo_age_cycles.tolist() == [0, cycle, cycle]
+            assert master.tpdo_age_cycles.tolist() == [0, cycle, cycle] and master.tpdo_all_fresh is False
         assert master.counters["malformed"] == 3
         for cob, data in all_tpdos:
             bus.send(make_message(cob, data))
