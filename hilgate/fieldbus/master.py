@@ -57,7 +57,6 @@ from hilgate.fieldbus.waiter import Waiter
 
 __all__ = ["Lifecycle", "Master", "MODE_CYCLIC_SYNCHRONOUS_TORQUE"]
 
-_SendMany = Callable[[Sequence[can.Message]], None]
 _COUNTERS = ("frames_rx", "frames_tx", "unexpected", "malformed", "send_errors", "receive_errors", "tpdo_rx",
              "emcy_rx", "heartbeat_rx", "sdo_rx", "sdo_strays", "sync_tx", "rpdo_tx", "heartbeat_tx", "nmt_tx",
              "heartbeat_timeouts", "boot_ups", "torque_invalid", "torque_clipped", "events_dropped",
@@ -477,19 +476,8 @@ class Master:
         """Every RPDO (controlword + target torque of each axis). False if not active or a send failed."""
         if self.lifecycle is not Lifecycle.ACTIVE:
             return False
-        ok, sent = self.servo.send_rpdos(self._send_frames)
+        ok, sent = self.servo.send_rpdos()
         counters = self.counters
         counters["rpdo_tx"] += sent
         counters["frames_tx"] += sent
         return ok
-
-    def _send_frames(self, send_many: _SendMany, frames: list[can.Message]) -> int:
-        """Send `frames` on one bus in one batch; a failure is counted in `send_errors` for every frame of
-        the batch (a bus of this project sends all or nothing; another may have sent the first few), never
-        raised. Returns how many were sent."""
-        try:
-            send_many(frames)
-        except (can.CanError, OSError):
-            self.counters["send_errors"] += len(frames)
-            return 0
-        return len(frames)

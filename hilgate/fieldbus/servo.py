@@ -7,12 +7,14 @@ read back, 0x605A/0x605E/0x6007), the outputs decoded from the TPDOs in SI units
 axis, `request_state`), and the RPDOs (controlword + target torque in per mille of 0x6076, clipped to
 0x6072, forced to 0 for an axis that is not OPERATION ENABLED). It works on the master's process image
 and sends through the batch interface it is given; it never reads a clock and never raises in the hot
-path (`set_torque_nm`, `update`, `rpdo_frames`).
+path (`set_torque_nm`, `update`, `send_rpdos`: a failed send is counted in `send_errors`).
 
 Hot path, as measured (tests/bench/bench_pdo.py, nine axes): per-axis work runs on plain Python lists (a
 numpy call or a numpy scalar access costs more than the arithmetic for nine values); the default RPDO
-mapping (controlword + target torque) is packed and framed in one pass; any other mapping goes through
-the general writers.
+mapping (controlword + target torque, one buffer of the image) is packed by one struct call for every axis
+and its frames made from slices of that buffer, one batch per bus, without per-frame bytecode; any other
+mapping goes through the general writers; `set_torque_nm` checks an array only when it is not the one
+of the last call.
 """
 
 from __future__ import annotations
@@ -250,10 +252,11 @@ class ServoAxes:
         """Per axis: a drive-initiated state change is waiting for a `request_state` acknowledgement."""
         return [ax.latched for ax in self.axis402]
 
-    def send_rpdos(self, send_frames: Callable[[_SendMany, list[can.Message]], int]) -> tuple[bool, int]:
-        """Encode controlword (one per axis from its Axis402) and target torque and send every RPDO with
-        `send_frames(send_many, frames)` (which counts failures and returns how many were sent). Returns
-        (every frame sent, frames sent)."""
+    def send_rpdos(self) -> tuple[bool, int]:
+        """Encode controlword (one per axis from its Axis402) and target torque and send every RPDO, one
+        batch per bus; a failed batch is counted in `send_errors` for every frame of it (a bus of this project
+        sends all or nothing; another may have sent the first few), never raised. Returns (every frame sent,
+        frames sent)."""
         cws = next_controlwords(self.axis402)
         torques = self.torque_permille.tolist()
         enabled = self._enabled
@@ -283,9 +286,13 @@ class ServoAxes:
         for send_many, cobs, buffers, slices, fds in self._rpdo_plan:  # every RPDO's bytes, one batch per bus
             frames: list[can.Message] = list(map(Frame, cobs, cast(Iterator[bytearray], map(getitem, buffers, slices)),
                                                  fds, fds))
-            n = send_frames(send_many, frames)
-            sent += n
-            ok = ok and n == len(frames)
+            try:
+                send_many(frames)
+            except (can.CanError, OSError):
+                self.counters["send_errors"] += len(frames)
+                ok = False
+                continue
+            sent += len(frames)
         return ok, sent
 
     # -- plans --------------------------------------------------------------------------------------------
