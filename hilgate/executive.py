@@ -480,7 +480,8 @@ class Executive:
         t2 = time.perf_counter_ns()
         m.send_rpdos(now_s)
         t3 = time.perf_counter_ns()
-        self._check_send_errors(now_s)
+        if m.counters.get("send_errors", 0) != self._send_errors_seen:  # a send failed in this cycle
+            self._check_send_errors(now_s)
         # statistics: the gateway's own work is SYNC + collect..send (in lockstep the peer runs in between)
         s = self.stats
         i = s.n
