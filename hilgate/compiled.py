@@ -4,7 +4,8 @@ unit file sets it, else systemd's $CACHE_DIRECTORY of a unit with `CacheDirector
 service user even with a read-only install, else $XDG_CACHE_HOME/hilgate/numba or ~/.cache/hilgate/numba, else
 $TMPDIR/hilgate-numba-UID; never the package directory, numba's default, so that a read-only install and a
 checkout behave alike; a writable directory is seeded with this installation's files of the read-only candidates
-before it, and kernels are compiled in memory at every start when none is writable; code for a generic CPU, so
+before it, systemd's also with those of the service user's own cache, and kernels are compiled in memory at every
+start when none is writable; code for a generic CPU, so
 that a cache is valid on every machine or VM that shares it), the `kernel` decorator of every per-cycle kernel of the
 machines (nopython, cached on disk, no fast-math, so that results are IEEE-exact up to the order of operations; the
 GIL kept: a kernel of a few microseconds gains nothing from releasing it and would hand the cycle's thread to
@@ -17,9 +18,11 @@ anything inside a cycle.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import hashlib
 import os
+import pwd
 import shutil
 import tempfile
 import time
@@ -80,6 +83,19 @@ def _seed(target: Path, seeds: list[Path], wanted: frozenset[str] | None = None)
                 continue
 
 
+def _user_caches(env: dict[str, str] | os._Environ[str]) -> list[Path]:
+    """The cache of the user this process runs as: $XDG_CACHE_HOME or $HOME's, and the one under the home
+    directory of the password database, which a system unit without `User=` runs without (systemd sets $HOME
+    only for a unit with `User=`): a service started as root finds there what a `hilgate sim` of root compiled."""
+    out: list[Path] = []
+    xdg = env.get("XDG_CACHE_HOME") or (str(Path(env["HOME"]) / ".cache") if env.get("HOME") else "")
+    if xdg:
+        out.append(Path(xdg) / "hilgate" / "numba")
+    with contextlib.suppress(KeyError, OSError):  # a uid the password database does not know
+        out.append(Path(pwd.getpwuid(os.getuid()).pw_dir) / ".cache" / "hilgate" / "numba")
+    return out
+
+
 def choose_cache_dir(env: dict[str, str] | os._Environ[str] = os.environ) -> Path | None:
     """The kernels' cache directory for this environment (module docstring), created and seeded from the
     read-only candidates before it; None if none is writable."""
@@ -88,14 +104,17 @@ def choose_cache_dir(env: dict[str, str] | os._Environ[str] = os.environ) -> Pat
     if explicit:
         candidates.append(Path(explicit))
     systemd = env.get("CACHE_DIRECTORY")  # systemd: CacheDirectory=hilgate -> /var/cache/hilgate
-    if systemd:
-        candidates.append(Path(systemd.split(":")[0]) / "numba")
+    service = Path(systemd.split(":")[0]) / "numba" if systemd else None
+    if service is not None:
+        candidates.append(service)
     xdg = env.get("XDG_CACHE_HOME") or (str(Path(env["HOME"]) / ".cache") if env.get("HOME") else "")
     if xdg:
         candidates.append(Path(xdg) / "hilgate" / "numba")
     seeds: list[Path] = []
     for c in candidates:
         if _writable_dir(c):
+            if c == service:  # a unit's new cache directory also takes what its user's own cache holds
+                seeds += [h for h in _user_caches(env) if h != c and h.is_dir()]
             _seed(c, seeds)
             return c
         if c.is_dir():

@@ -166,3 +166,28 @@ def test_a_read_only_cache_seeds_only_the_kernels_of_these_sources(tmp_path: Pat
     (target / ours / "k.nbi").write_bytes(b"newer")  # a file the target has already is kept
     compiled._seed(target, [seed])
     assert (target / ours / "k.nbi").read_bytes() == b"newer"
+
+
+def test_systemds_cache_directory_is_seeded_from_the_service_users_own_cache(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    ours = sorted(compiled._source_cache_dirs())[0]
+    for home in ("home", "passwd-home"):
+        (tmp_path / home / ".cache" / "hilgate" / "numba" / ours).mkdir(parents=True)
+        (tmp_path / home / ".cache" / "hilgate" / "numba" / ours / f"{home}.nbi").write_bytes(home.encode())
+
+    class Entry:
+        pw_dir = str(tmp_path / "passwd-home")
+
+    monkeypatch.setattr(compiled.pwd, "getpwuid", lambda uid: Entry())
+    # a unit with User=: $HOME is set (and the password database's home as well)
+    got = compiled.choose_cache_dir({"CACHE_DIRECTORY": str(tmp_path / "a"), "HOME": str(tmp_path / "home")})
+    assert got == tmp_path / "a" / "numba"
+    assert (got / ours / "home.nbi").read_bytes() == b"home"
+    # a unit without User= runs without $HOME: the password database's home of its user
+    got = compiled.choose_cache_dir({"CACHE_DIRECTORY": str(tmp_path / "b")})
+    assert got == tmp_path / "b" / "numba"
+    assert (got / ours / "passwd-home.nbi").read_bytes() == b"passwd-home"
+    assert not (got / ours / "home.nbi").exists()
+    # an explicit NUMBA_CACHE_DIR is the user's choice: nothing is copied into it
+    got = compiled.choose_cache_dir({"NUMBA_CACHE_DIR": str(tmp_path / "c"), "HOME": str(tmp_path / "home")})
+    assert got == tmp_path / "c" and not (got / ours).exists()
