@@ -286,8 +286,7 @@ class Executive:
         self._t_sync_ns = 0
         self._last_begin_ns = 0
         self._send_errors_seen = 0
-        # the master tells whether every TPDO came this cycle (hilgate.fieldbus.master.Master.tpdo_all_fresh)
-        self._fresh_flag = hasattr(master, "tpdo_all_fresh")
+        self._fresh_flag = hasattr(master, "tpdo_all_fresh")  # it says whether every TPDO came this cycle
         # frame-loss tolerance: cycles with a missing TPDO in the sliding window, per node
         self.loss = LossWindow(len(master.nodes), window_cycles=tpdo_loss_window_cycles, max_missed=tpdo_loss_max)
         self.guards = list(guards)
@@ -575,8 +574,7 @@ class Executive:
             if is_fault and self.phase in (Phase.RUNNING, Phase.ENABLING, Phase.STOPPING):
                 self.fault(now_s, kind, text, node=ev.node_id, code=code)
         if self.phase in (Phase.RUNNING, Phase.ENABLING):
-            # a master that says every node's TPDOs came this cycle (every age 0) spares the scan of the ages
-            if not (self._fresh_flag and m.tpdo_all_fresh):  # type: ignore[attr-defined]
+            if not (self._fresh_flag and m.tpdo_all_fresh):  # type: ignore[attr-defined]  # else every age is 0
                 age = m.tpdo_age_cycles
                 worst = int(age.argmax())
                 oldest = int(age[worst])
