@@ -137,18 +137,38 @@ class ComputedTorqueController:
         code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, th, thd,
                            pose is not None, p, Q, r, trajectory.packed, k, work)
         if code:
-            status, reason = _STOP[code]
-            return stop_result(state, status, f"{self.kind}: {reason}" if code == CK.CT_SINGULAR else reason)
+            return self.prepare_stop(code, state)
         tau = np.empty(9)
-        n_sat = _ct_finish(work, _rnea(self._pin_model, self._pin_data, self._q15, self._v0, self._a15),
-                           self.torque_limit_nm, tau)
+        n_sat = self.finish_into(work, self._q15, self._a15, tau)
         if n_sat < 0:
-            return stop_result(state, ControlStatus.OUTPUT_NOT_FINITE, f"{self.kind}: output not finite")
+            return self.output_stop(state)
         if pose is None and self._mode > 1:
             return ControlResult(tau, ControllerState(state.integral_rad_s, time_s, state.cycles + 1),
                                  ControlStatus.NO_POSE,
                                  "no forward-kinematics pose: equal share of the platform this cycle", n_sat)
         return ControlResult(tau, ControllerState(state.integral_rad_s, time_s, state.cycles + 1), _OK, "", n_sat)
+
+    @property
+    def mode(self) -> int:
+        """The law as the kernels take it: 1 (C1), 2 (C2), 3 (C3)."""
+        return self._mode
+
+    def prepare_stop(self, code: int, state: ControllerState) -> ControlResult:
+        """The stop result of a failure code of control_kernels.ct_prepare."""
+        status, reason = _STOP[code]
+        return stop_result(state, status, f"{self.kind}: {reason}" if code == CK.CT_SINGULAR else reason)
+
+    def output_stop(self, state: ControllerState) -> ControlResult:
+        """The stop result of a non-finite torque (ct_finish)."""
+        return stop_result(state, ControlStatus.OUTPUT_NOT_FINITE, f"{self.kind}: output not finite")
+
+    def finish_into(self, work: np.ndarray, q15: np.ndarray, a15: np.ndarray, tau: np.ndarray) -> int:
+        """The second half of the law on ct_prepare's work buffer (WORK layout; q15, a15: its views
+        work[W_Q:W_Q + 15], work[W_A:W_A + 15], the RNEA's input): the one RNEA of the cycle, then
+        control_kernels.ct_finish into tau (9,); returns the number of torques clipped, -1 (tau zeroed) when one
+        is not finite, -2 (nothing written) when tau or work has not its size. Inside the cycle."""
+        return _ct_finish(work, _rnea(self._pin_model, self._pin_data, q15, self._v0, a15), self.torque_limit_nm,
+                          tau)
 
     # -- off-line helpers (tests, reports) ----------------------------------------------------------
     def platform_forces(self, measured: MeasuredState, trajectory: JointTrajectory, k: int) -> np.ndarray:

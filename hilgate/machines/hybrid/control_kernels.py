@@ -15,8 +15,13 @@ import numpy as np
 
 from hilgate.compiled import kernel
 from hilgate.machines.hybrid.kernels import (
+    FK_BAD_SHAPE,
+    FK_INFO,
+    FK_OK,
     basis,
     block_inverses,
+    first_outside,
+    fk_solve,
     inv3,
     k_blocks,
     leg_tips_jacobians,
@@ -36,6 +41,14 @@ W_Q, W_A, W_JAC, W_F = 0, 15, 30, 57
 WORK_SIZE = 66
 # ct_prepare codes
 CT_OK, CT_SINGULAR, CT_JOINTS_NOT_FINITE, CT_POSE_NOT_FINITE = 0, 1, 2, 3
+# ---- STATE: the hybrid motion task's cycle state (float64, STATE_SIZE), ct_cycle's in/out: the pose (p, Q
+# row-major, r: the FK's guess, overwritten by its solution), the FK's info (kernels.FK_INFO), the codes of
+# the three stages (S_FK: fk_solve's, S_LIMIT: the first motor outside its limits or -1, S_CT: ct_prepare's)
+# and ct_prepare's work buffer
+S_P, S_Q, S_R, S_INFO, S_FK, S_LIMIT, S_CT, S_WORK = 0, 3, 12, 15, 23, 24, 25, 26
+STATE_SIZE = S_WORK + WORK_SIZE
+# ct_cycle's codes below 0 (0 and above: every stage succeeded, the value is the Newton iterations)
+CY_REFUSED, CY_BAD_SHAPE = -1, -2
 
 _A1 = "float64[::1]"
 _A2 = "float64[:, ::1]"
@@ -74,8 +87,9 @@ def platform_forces(PLAT, CT, cartesian, p, Q, r, thd, tips, jac, ref, forces): 
     e1, e2 = basis(wx, wy, wz)
     e1x, e1y, e1z = e1
     e2x, e2y, e2z = e2
-    frames = np.empty((3, 9))
-    blocks = np.empty(27)
+    scratch = np.empty(69)  # one allocation: frames (3, 9), blocks (27,), sdot (3, 3), yu, yw (3,)
+    frames = scratch[0:27].reshape((3, 9))
+    blocks = scratch[27:54]
     k_blocks(PLAT, p, Q, tips, e1, e2, frames, blocks)
     ok, Wi, Ui = block_inverses(blocks)
     if not ok:
@@ -85,7 +99,7 @@ def platform_forces(PLAT, CT, cartesian, p, Q, r, thd, tips, jac, ref, forces): 
     rz = Q[2, 0] * CT[C_RG] + Q[2, 1] * CT[C_RG + 1] + Q[2, 2] * CT[C_RG + 2]
     m = CT[C_M]
     gx, gy, gz = CT[C_G], CT[C_G + 1], CT[C_G + 2]
-    sdot = np.zeros((3, 3))
+    sdot = scratch[54:63].reshape((3, 3))  # C3's tip velocities (read by C3 only)
     pdot = (0.0, 0.0, 0.0)
     omega = (0.0, 0.0, 0.0)
     if not cartesian:
@@ -95,8 +109,8 @@ def platform_forces(PLAT, CT, cartesian, p, Q, r, thd, tips, jac, ref, forces): 
         tx, ty, tz = mgy * rz - mgz * ry, mgz * rx - mgx * rz, mgx * ry - mgy * rx
     else:
         # C3: the measured twist from s_i' = J_i theta_i' (eq. 6)
-        yu = np.empty(3)
-        yw = np.empty(3)
+        yu = scratch[63:66]
+        yw = scratch[66:69]
         for i in range(3):
             J = jac[i]
             a, b, c = thd[3 * i], thd[3 * i + 1], thd[3 * i + 2]
@@ -190,8 +204,9 @@ def ct_prepare(LEG, PLAT, CT, mode, th, thd, has_pose, p, Q, r, ref, k, work):  
     n = ref.shape[0]
     kk = 0 if k < 0 else (n - 1 if k >= n else k)
     row = ref[kk]
-    tips = np.empty((3, 3))
-    jac = np.empty((3, 9))
+    scratch = np.empty(36)  # one allocation: tips (3, 3), jac (3, 9)
+    tips = scratch[0:9].reshape((3, 3))
+    jac = scratch[9:36].reshape((3, 9))
     leg_tips_jacobians(LEG, th, tips, jac)
     for i in range(3):
         for j in range(9):
@@ -204,17 +219,52 @@ def ct_prepare(LEG, PLAT, CT, mode, th, thd, has_pose, p, Q, r, ref, k, work):  
     # a = theta_d'' + Kv e' + Kp e; q_tree = A theta, a_tree = A a per leg: (x1, x2, x3 - x2, x3, x2 - x3)
     for i in range(3):
         o = 3 * i
-        acc = np.empty(3)
-        for j in range(3):
-            m = o + j
-            acc[j] = (row[R_THDD + m] + CT[C_KV + j] * (row[R_THD + m] - thd[m])
-                    + CT[C_KP + j] * (row[R_TH + m] - th[m]))
+        a0 = joint_acceleration(CT, row, th, thd, o, 0)
+        a1 = joint_acceleration(CT, row, th, thd, o, 1)
+        a2 = joint_acceleration(CT, row, th, thd, o, 2)
         t = 5 * i
         work[W_Q + t], work[W_Q + t + 1], work[W_Q + t + 2] = th[o], th[o + 1], th[o + 2] - th[o + 1]
         work[W_Q + t + 3], work[W_Q + t + 4] = th[o + 2], th[o + 1] - th[o + 2]
-        work[W_A + t], work[W_A + t + 1], work[W_A + t + 2] = acc[0], acc[1], acc[2] - acc[1]
-        work[W_A + t + 3], work[W_A + t + 4] = acc[2], acc[1] - acc[2]
+        work[W_A + t], work[W_A + t + 1], work[W_A + t + 2] = a0, a1, a2 - a1
+        work[W_A + t + 3], work[W_A + t + 4] = a2, a1 - a2
     return CT_OK
+
+
+@kernel()
+def joint_acceleration(CT, row, th, thd, o, j):  # type: ignore[no-untyped-def]
+    """theta_d'' + Kv e' + Kp e of motor o + j (joint j of its leg) on the reference row."""
+    m = o + j
+    return row[R_THDD + m] + CT[C_KV + j] * (row[R_THD + m] - thd[m]) + CT[C_KP + j] * (row[R_TH + m] - th[m])
+
+
+@kernel(f"int64({_A1}, {_A1}, {_A1}, {_A2}, int64, {_A1}, {_A1}, {_A2}, int64, {_A1})")
+def ct_cycle(LEG, PLAT, CT, LIM, mode, th, thd, ref, k, state):  # type: ignore[no-untyped-def]
+    """The compiled part of a motion-task cycle of C1-C3 (mode 1, 2, 3) before the RNEA, in one call: the forward
+    kinematics (kernels.fk_solve, started from the pose in state and writing its solution there), the joint
+    limits LIM (9, 2) (kernels.first_outside) and, with the motors inside them, ct_prepare (with the pose when
+    the forward kinematics succeeded) into state[S_WORK:]. Returns the Newton iterations (>= 0) when every
+    stage succeeded; CY_REFUSED when one did not (its code in state[S_FK], state[S_LIMIT], state[S_CT]: the
+    motion task words them); CY_BAD_SHAPE (nothing computed) when an array has not its size."""
+    if (th.shape[0] != 9 or thd.shape[0] != 9 or LIM.shape[0] != 9 or LIM.shape[1] != 2
+            or ref.shape[1] != REF_SIZE or state.shape[0] != STATE_SIZE):
+        return CY_BAD_SHAPE
+    p = state[S_P:S_P + 3]
+    Q = state[S_Q:S_Q + 9].reshape((3, 3))
+    r = state[S_R:S_R + 3]
+    fk = fk_solve(LEG, PLAT, th, p, Q, r, p, Q, r, state[S_INFO:S_INFO + FK_INFO])
+    if fk == FK_BAD_SHAPE:
+        return CY_BAD_SHAPE
+    state[S_FK] = fk
+    n = first_outside(th, LIM)
+    state[S_LIMIT] = n
+    state[S_CT] = CT_OK
+    if n >= 0:
+        return CY_REFUSED
+    ct = ct_prepare(LEG, PLAT, CT, mode, th, thd, fk == FK_OK, p, Q, r, ref, k, state[S_WORK:S_WORK + WORK_SIZE])
+    state[S_CT] = ct
+    if fk != FK_OK or ct != CT_OK:
+        return CY_REFUSED
+    return int(state[S_INFO])
 
 
 @kernel()
@@ -238,7 +288,10 @@ def clip(tau, limit):  # type: ignore[no-untyped-def]
 @kernel(f"int64({_A1}, {_A1}, float64, {_A1})")
 def ct_finish(work, u, limit, tau):  # type: ignore[no-untyped-def]
     """Second half of C1-C3: tau (9,) = A^T u + J_i^T f_i (u: the RNEA torques of the tree, (15,)), clipped to
-    +-limit; returns the number clipped, or -1 (tau zeroed) when the result is not finite."""
+    +-limit; returns the number clipped, or -1 (tau zeroed) when the result is not finite; -2 (nothing written)
+    when an array has not its size."""
+    if tau.shape[0] != 9 or u.shape[0] != 15 or work.shape[0] < WORK_SIZE:
+        return -2
     for i in range(3):
         t = 5 * i
         J = work[W_JAC + 9 * i:W_JAC + 9 * i + 9]
@@ -280,4 +333,5 @@ def pack_reference(traj: object) -> np.ndarray:
     return out
 
 
-__all__ = ["CT_SIZE", "REF_SIZE", "WORK_SIZE", "ct_finish", "ct_prepare", "inv3", "pack_reference", "pid_law"]
+__all__ = ["CT_SIZE", "REF_SIZE", "STATE_SIZE", "WORK_SIZE", "ct_cycle", "ct_finish", "ct_prepare", "inv3",
+           "pack_reference", "pid_law"]

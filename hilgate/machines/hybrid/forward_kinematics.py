@@ -86,7 +86,20 @@ class ForwardKinematics:
                      ) -> tuple[int, int, float, str]:
         """`forward` writing the solution into out's arrays (float64, C-contiguous; they may be the guess's:
         they are written only on success). Returns (code, iterations, residual, reason): code K.FK_OK or a
-        failure, whose reason is worded here."""
+        failure, whose reason is worded here. Once the kernels are compiled (hilgate.compiled.compile_all) the
+        arrays go to the kernel unchecked: numba rejects any type but its signature's (TypeError) and the kernel
+        any size but its own (FK_BAD_SHAPE); either sends them through the checks and conversions below."""
+        info = self.info
+        if not _fk_solve._can_compile:
+            try:
+                code = _fk_solve(self._legs.params, self._geometry.params, theta9, guess.p, guess.Q, guess.r,
+                                 out.p, out.Q, out.r, info)
+            except (AttributeError, TypeError):
+                code = K.FK_BAD_SHAPE
+            if code == K.FK_OK:
+                return code, int(info[0]), float(info[1]), ""
+            if code != K.FK_BAD_SHAPE:
+                return code, int(info[0]), float(info[1]), self.reason(code, info)
         th = theta9
         if not (type(th) is np.ndarray and th.dtype is F64 and th.shape == (9,) and th.flags.c_contiguous
                 and th.flags.writeable):
@@ -113,13 +126,15 @@ class ForwardKinematics:
                 gr = np.full(3, math.nan)  # no redundancy to fit: the start is the guess's position
             if gr.shape != (3,):
                 return K.FK_BAD_GUESS, 0, math.inf, f"malformed input (guess r of shape {gr.shape})"
-        info = self.info
         code = K.fk_solve(self._legs.params, self._geometry.params, th, gp, gQ, gr, out.p, out.Q, out.r, info)
         if code == K.FK_OK:
             return code, int(info[0]), float(info[1]), ""
-        return code, int(info[0]), float(info[1]), self._reason(code, info)
+        if code == K.FK_BAD_SHAPE:
+            return code, 0, math.inf, "malformed input (the pose to write into is not p (3,), Q (3, 3), r (3,))"
+        return code, int(info[0]), float(info[1]), self.reason(code, info)
 
-    def _reason(self, code: int, info: np.ndarray) -> str:
+    def reason(self, code: int, info: np.ndarray) -> str:
+        """The words of a kernels.fk_solve failure code (its info: the Newton codes of both starts)."""
         if code == K.FK_NOT_FINITE:
             return "joint vector is not 9 finite angles"
         if code == K.FK_COLLINEAR:
@@ -176,6 +191,7 @@ class ForwardKinematics:
 
 
 F64 = np.dtype(np.float64)
+_fk_solve = K.fk_solve
 
 
 def _is_vec(x: object, n: int) -> bool:

@@ -28,12 +28,12 @@ PLAT_SIZE = 57
 # Newton failure codes (ForwardKinematics turns them into the reasons)
 N_OK, N_DIVERGED, N_SLOW, N_NOCONV, N_ILLCOND, N_MODE = 0, 1, 2, 3, 4, 5
 # fk_solve codes; info = [iterations, residual, code1, value1, leg1, code2, value2, leg2]
-FK_OK, FK_NOT_FINITE, FK_COLLINEAR, FK_BAD_GUESS, FK_NEWTON = 0, 1, 2, 3, 4
+FK_OK, FK_NOT_FINITE, FK_COLLINEAR, FK_BAD_GUESS, FK_NEWTON, FK_BAD_SHAPE = 0, 1, 2, 3, 4, 5
 FK_INFO = 8
 # leg IK codes
 LEG_OK, LEG_NOT_FINITE, LEG_ON_AXIS, LEG_OUT_OF_REACH, LEG_JOINT_LIMIT, LEG_PARALLELOGRAM = 0, 1, 2, 3, 4, 5
 # ik_solve codes; info = [value_a, value_b, leg, joint, leg code]
-IK_OK, IK_NOT_ROTATION, IK_REDUNDANCY, IK_LEG, IK_SINGULAR, IK_NOT_FINITE = 0, 1, 2, 3, 4, 5
+IK_OK, IK_NOT_ROTATION, IK_REDUNDANCY, IK_LEG, IK_SINGULAR, IK_NOT_FINITE, IK_BAD_SHAPE = 0, 1, 2, 3, 4, 5, 6
 IK_INFO = 5
 
 _A1 = "float64[::1]"
@@ -230,28 +230,32 @@ def condition3(m, inv, scale):  # type: ignore[no-untyped-def]
 
 
 @kernel()
+def constraint_row(PLAT, i, c, s, cx, cy, sx, sy):  # type: ignore[no-untyped-def]
+    """Planar constraint i of the FK and its Jacobian row (f_i, df_i/dcx, df_i/dcy, df_i/dphi) at (cx, cy, phi),
+    c, s = cos phi, sin phi, for the tip (sx, sy) in the platform plane (constraints' formulas)."""
+    if PLAT[REV] != 0.0:
+        bx, by = PLAT[B3 + 3 * i], PLAT[B3 + 3 * i + 1]
+        k, h = PLAT[INVLEN + i], PLAT[HALFLEN + i]
+        rx, ry = c * bx - s * by, s * bx + c * by
+        vx, vy = cx + rx - sx, cy + ry - sy
+        return (vx * vx + vy * vy) * 0.5 * k - h, vx * k, vy * k, (vy * rx - vx * ry) * k
+    nx, ny = PLAT[N3 + 3 * i], PLAT[N3 + 3 * i + 1]
+    rx, ry = c * nx - s * ny, s * nx + c * ny
+    wx, wy = sx - cx, sy - cy
+    return rx * wx + ry * wy - PLAT[NB + i], -rx, -ry, rx * wy - ry * wx
+
+
+@kernel()
 def constraints(PLAT, cx, cy, phi, sig):  # type: ignore[no-untyped-def]
     """The planar constraints of the FK at (cx, cy, phi) for the tips sig (3, 2) in the platform plane, and
     their Jacobian: (f (3-tuple), J (row-major 9-tuple)). PA1: (|c + R b_i - sigma_i|^2 - l_i^2) / (2 l_i);
-    PA2/PA3: (R n_i).(sigma_i - c) - n_i.b_i."""
+    PA2/PA3: (R n_i).(sigma_i - c) - n_i.b_i. Plain scalars: nothing is allocated (it runs in every Newton
+    step)."""
     c, s = math.cos(phi), math.sin(phi)
-    f = np.empty(3)
-    J = np.empty(9)
-    for i in range(3):
-        if PLAT[REV] != 0.0:
-            bx, by = PLAT[B3 + 3 * i], PLAT[B3 + 3 * i + 1]
-            k, h = PLAT[INVLEN + i], PLAT[HALFLEN + i]
-            rx, ry = c * bx - s * by, s * bx + c * by
-            vx, vy = cx + rx - sig[i, 0], cy + ry - sig[i, 1]
-            f[i] = (vx * vx + vy * vy) * 0.5 * k - h
-            J[3 * i], J[3 * i + 1], J[3 * i + 2] = vx * k, vy * k, (vy * rx - vx * ry) * k
-        else:
-            nx, ny = PLAT[N3 + 3 * i], PLAT[N3 + 3 * i + 1]
-            rx, ry = c * nx - s * ny, s * nx + c * ny
-            wx, wy = sig[i, 0] - cx, sig[i, 1] - cy
-            f[i] = rx * wx + ry * wy - PLAT[NB + i]
-            J[3 * i], J[3 * i + 1], J[3 * i + 2] = -rx, -ry, rx * wy - ry * wx
-    return (f[0], f[1], f[2]), (J[0], J[1], J[2], J[3], J[4], J[5], J[6], J[7], J[8])
+    f0, j0, j1, j2 = constraint_row(PLAT, 0, c, s, cx, cy, sig[0, 0], sig[0, 1])
+    f1, j3, j4, j5 = constraint_row(PLAT, 1, c, s, cx, cy, sig[1, 0], sig[1, 1])
+    f2, j6, j7, j8 = constraint_row(PLAT, 2, c, s, cx, cy, sig[2, 0], sig[2, 1])
+    return (f0, f1, f2), (j0, j1, j2, j3, j4, j5, j6, j7, j8)
 
 
 @kernel(f"float64({_A1}, {_A2})")
@@ -348,7 +352,10 @@ def fk_solve(LEG, PLAT, th, gp, gQ, gr, p, Q, r, info):  # type: ignore[no-untyp
     """Forward kinematics (forward_kinematics docstring): the pose into p (3,), Q (3, 3), r (3,) from the nine
     joint angles th and the guess (gp, gQ, gr); returns an FK_* code, info (FK_INFO,) the iterations, the
     residual and the Newton codes of both starts. p, Q, r may be the guess's own arrays: they are written only
-    on success."""
+    on success. FK_BAD_SHAPE (nothing computed, info untouched) when an array has not its size (info: FK_INFO)."""
+    if (th.shape[0] != 9 or gp.shape[0] != 3 or gQ.shape[0] != 3 or gQ.shape[1] != 3 or gr.shape[0] != 3
+            or p.shape[0] != 3 or Q.shape[0] != 3 or Q.shape[1] != 3 or r.shape[0] != 3 or info.shape[0] < FK_INFO):
+        return FK_BAD_SHAPE
     for j in range(FK_INFO):
         info[j] = 0.0
     info[1] = math.inf
@@ -357,7 +364,8 @@ def fk_solve(LEG, PLAT, th, gp, gQ, gr, p, Q, r, info):  # type: ignore[no-untyp
         total += th[j]
     if not math.isfinite(total):
         return FK_NOT_FINITE
-    s = np.empty((3, 3))
+    work = np.empty(25)  # one allocation: the tips s (3, 3), sig and P (3, 2), the redundant parameters rr (3,)
+    s = work[0:9].reshape((3, 3))
     leg_tips(LEG, th, s)
     ux, uy, uz = s[1, 0] - s[0, 0], s[1, 1] - s[0, 1], s[1, 2] - s[0, 2]
     vx, vy, vz = s[2, 0] - s[0, 0], s[2, 1] - s[0, 1], s[2, 2] - s[0, 2]
@@ -386,14 +394,14 @@ def fk_solve(LEG, PLAT, th, gp, gQ, gr, p, Q, r, info):  # type: ignore[no-untyp
     ox = (s[0, 0] + s[1, 0] + s[2, 0]) / 3.0
     oy = (s[0, 1] + s[1, 1] + s[2, 1]) / 3.0
     oz = (s[0, 2] + s[1, 2] + s[2, 2]) / 3.0
-    sig = np.empty((3, 2))
+    sig = work[9:15].reshape((3, 2))
     for i in range(3):
         dx, dy, dz = s[i, 0] - ox, s[i, 1] - oy, s[i, 2] - oz
         sig[i, 0] = dx * e1x + dy * e1y + dz * e1z
         sig[i, 1] = dx * e2x + dy * e2y + dz * e2z
     # start: rigid planar fit of the platform, with the guess's redundant parameters, onto the tips (first-order
     # exact for a rigid motion of the platform since the guess); else the guess itself
-    P = np.empty((3, 2))
+    P = work[15:21].reshape((3, 2))
     for i in range(3):
         x, y, _ = local_tip(PLAT, i, gr[i])
         P[i, 0], P[i, 1] = x, y
@@ -405,7 +413,7 @@ def fk_solve(LEG, PLAT, th, gp, gQ, gr, p, Q, r, info):  # type: ignore[no-untyp
         P[i, 0], P[i, 1] = PLAT[NEUT + 2 * i], PLAT[NEUT + 2 * i + 1]
     if not (math.isfinite(cx0) and math.isfinite(cy0)):
         cx0, cy0, phi0 = rigid_fit(sig, P)
-    rr = np.empty(3)
+    rr = work[21:24]
     cx, cy, phi, code, steps, res, value = newton(PLAT, cx0, cy0, phi0, sig, rr)
     info[0] = steps
     info[1] = res
@@ -443,7 +451,11 @@ def ik_solve(LEG, PLAT, p, Q, r, check_singularity, theta, info):  # type: ignor
     """theta (9,) for the pose (p, Q, r): Table 1, then each leg's analytic IK and limits; returns an IK_* code
     (IK_NOT_FINITE for a non-finite pose),
     info (IK_INFO,) what failed (IK_NOT_ROTATION: |Q^T Q - I|, det; IK_REDUNDANCY: r_i, -, leg; IK_LEG: value,
-    -, leg, joint, leg code; IK_SINGULAR: the condition number)."""
+    -, leg, joint, leg code; IK_SINGULAR: the condition number); IK_BAD_SHAPE (nothing computed) when an array has
+    not its size."""
+    if (p.shape[0] != 3 or Q.shape[0] != 3 or Q.shape[1] != 3 or r.shape[0] != 3 or theta.shape[0] != 9
+            or info.shape[0] < IK_INFO):
+        return IK_BAD_SHAPE
     for j in range(IK_INFO):
         info[j] = 0.0
     total = p[0] + p[1] + p[2] + r[0] + r[1] + r[2]
@@ -465,8 +477,9 @@ def ik_solve(LEG, PLAT, p, Q, r, check_singularity, theta, info):  # type: ignor
         if not PLAT[RLIM_LO] - 1e-12 <= r[i] <= PLAT[RLIM_HI] + 1e-12:
             info[0], info[2] = r[i], i
             return IK_REDUNDANCY
-    local = np.empty((3, 2))
-    leg = np.empty(4)
+    scratch = np.empty(10)  # one allocation: local (3, 2), leg (4,)
+    local = scratch[0:6].reshape((3, 2))
+    leg = scratch[6:10]
     for i in range(3):
         lx, ly, _ = local_tip(PLAT, i, r[i])
         local[i, 0], local[i, 1] = lx, ly

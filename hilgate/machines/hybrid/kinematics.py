@@ -46,6 +46,8 @@ from hilgate.machines.hybrid.rotations import (
 )
 from hilgate.machines.hybrid.velocity_kinematics import PlatformJacobian, VelocityKinematics
 
+_ik_solve = K.ik_solve
+
 __all__ = ["FkResult", "HybridKinematics", "PlatformJacobian", "euler_zyx", "orientation_angle",
            "orientation_error", "rotation_about", "rotation_zyx"]
 
@@ -236,6 +238,10 @@ class HybridKinematics:
         success (see ForwardKinematics.forward_into). The cycle's form: nothing is allocated."""
         return self._forward_kinematics.forward_into(theta9, guess, out)
 
+    def fk_failure(self, code: int, info: np.ndarray) -> str:
+        """The reason of a kernels.fk_solve failure code (its info; ForwardKinematics.reason)."""
+        return self._forward_kinematics.reason(code, info)
+
     def _newton(self, cx: float, cy: float, phi: float, sig: list[tuple[float, float]]
                 ) -> tuple[float, float, float, str | None, int, float, list[float]]:
         """ForwardKinematics.newton (the tests call it to find the other assembly modes)."""
@@ -271,6 +277,18 @@ class HybridKinematics:
         a singularity of the platform (condition number of the planar constraints above the limit).
         """
         legs, geometry = self._legs, self._geometry
+        info = self._ik_info
+        if not _ik_solve._can_compile:  # compiled (compile_all): numba checks the types, the kernel the shapes
+            theta = np.empty(9)
+            try:
+                code = _ik_solve(legs.params, geometry.params, pose.p, pose.Q, pose.r, check_singularity is True,
+                                 theta, info)
+            except (AttributeError, TypeError):
+                code = K.IK_BAD_SHAPE
+            if code == K.IK_OK:
+                return theta
+            if code != K.IK_BAD_SHAPE:
+                raise KinematicsError(self.ik_failure(code, info, pose.p, pose.Q, pose.r))
         try:
             p, Q, r = pose.p, pose.Q, pose.r
             p, Q, r = f64(p), f64(Q), f64(r)
@@ -281,7 +299,6 @@ class HybridKinematics:
         if p.shape != (3,) or r.shape != (3,) or Q.shape != (3, 3):
             raise KinematicsError("pose must have p (3,), Q (3, 3) and r (3,)")
         theta = np.empty(9)
-        info = self._ik_info
         code = K.ik_solve(legs.params, geometry.params, p, Q, r, check_singularity is True, theta, info)
         if code != K.IK_OK:
             raise KinematicsError(self.ik_failure(code, info, p, Q, r))
@@ -292,6 +309,8 @@ class HybridKinematics:
         geometry = self._geometry
         if code == K.IK_NOT_FINITE:
             return "pose is not finite"
+        if code == K.IK_BAD_SHAPE:
+            return "pose must have p (3,), Q (3, 3) and r (3,)"
         if code == K.IK_NOT_ROTATION:
             return f"Q is not a rotation matrix (|Q^T Q - I| = {info[0]:.3g}, det {info[1]:.3g})"
         if code == K.IK_REDUNDANCY:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from hilgate import compiled
 from hilgate.machines.hybrid.description import Pose
 from hilgate.machines.hybrid.kinematics import HybridKinematics, orientation_angle, rotation_about
 
@@ -84,9 +85,11 @@ def kinematics_bench(kin: HybridKinematics, n: int, seed: int, *, step_m: float 
 
     The forward kinematics starts, as in the cycle, from the previous period's solution: a pose
     step_m and step_rad away (1 m/s and 10 rad/s at 2 kHz by default) with the redundant parameters up to
-    0.1 % of their range away. Garbage collection is off while timing. Returns fk_median_us,
+    0.1 % of their range away. Garbage collection is off while timing. The kernels are compiled first, as
+    the motion task compiles them before any cycle (compiled.compile_all). Returns fk_median_us,
     fk_p99_us, fk_iterations_median, fk_iterations_max, fk_failures, ik_median_us, platform, n.
     """
+    compiled.compile_all(("hilgate.machines.hybrid.kernels",))
     rng = np.random.default_rng(seed)
     lo, hi = kin.redundancy_limits
     samples = [kin.sample_pose(rng) for _ in range(n)]

@@ -3,6 +3,11 @@
 Per cycle: forward kinematics of the measured motor angles (started from the last solution), joint-limit
 check, the control law on row k of a reference sampled and checked before motion. It never raises inside
 the cycle: a failure is a TaskStatus the executive turns into a quick stop. It knows nothing of the bus.
+With a computed-torque law (C1-C3) the compiled part of the cycle before the RNEA is one kernel call
+(control_kernels.ct_cycle: forward kinematics, limits, the law's first half, on the task's state array, whose
+views are the pose), then the RNEA and ct_finish straight into the torque output; the timings split "fk" is
+that one call, "control" the rest. Other laws, and inputs that are not float64 arrays of their sizes, take
+the general path (forward kinematics, limits, the law's `compute`), which gives the same results.
 """
 
 from __future__ import annotations
@@ -19,10 +24,13 @@ from hilgate.configio import from_table
 from hilgate.errors import KinematicsError
 from hilgate.executive import TaskStatus
 from hilgate.machines.base import ReferenceTask
+from hilgate.machines.hybrid import control_kernels as CK
 from hilgate.machines.hybrid import kernels as K
+from hilgate.machines.hybrid.computed_torque import ComputedTorqueController
 from hilgate.machines.hybrid.controllers import (
     PAPER_NAMES,
     ControllerConfig,
+    ControllerState,
     MeasuredState,
     build_controller,
     load_controller_config,
@@ -43,6 +51,8 @@ from hilgate.records import FieldSpec
 KERNEL_MODULES = ("hilgate.machines.hybrid.kernels", "hilgate.machines.hybrid.control_kernels",
                   "hilgate.machines.hybrid.record_pack")
 _first_outside = K.first_outside
+_ct_cycle = CK.ct_cycle
+_clock = time.perf_counter_ns
 _F64 = np.dtype(np.float64)
 _OK = TaskStatus()  # the status of every good cycle (the executive only reads it)
 
@@ -95,9 +105,20 @@ class HybridMotionTask(ReferenceTask):
                                 else config.controller.torque_limit_nm)
         self.ctrl_state = self.controller.initial_state()
         self.timings_ns: dict[str, int] = {"fk": 0, "control": 0}
-        self._guess: Pose = test.start_pose()  # the FK's pose, written in place by every cycle's solve
+        # the cycle's state (control_kernels STATE layout); the FK's pose, written in place by every cycle's
+        # solve, is its views
+        self._state = np.zeros(CK.STATE_SIZE)
+        st = self._state
+        self._guess: Pose = Pose(st[CK.S_P:CK.S_P + 3], st[CK.S_Q:CK.S_Q + 9].reshape(3, 3), st[CK.S_R:CK.S_R + 3])
+        self._set_guess(test.start_pose())
         self._fk_fail_run = 0
         self._limits = np.stack([desc.legs.limits_rad()] * 3).reshape(9, 2)
+        ctl = self.controller
+        self._ct: ComputedTorqueController | None = ctl if isinstance(ctl, ComputedTorqueController) else None
+        self._work = st[CK.S_WORK:CK.S_WORK + CK.WORK_SIZE]
+        self._q15 = self._work[CK.W_Q:CK.W_Q + 15]
+        self._a15 = self._work[CK.W_A:CK.W_A + 15]
+        self._tau = np.zeros(9)
         # last values, for the record
         self.k_ref = -1
         self.pose_est: Pose | None = None
@@ -147,9 +168,16 @@ class HybridMotionTask(ReferenceTask):
         pose, reference, ramp_cycles = planned
         self.ramp_cycles = ramp_cycles
         self.reference = reference
-        self._guess = pose.copy()
         self.ctrl_state = self.controller.initial_state()
+        self._set_guess(pose)
         return TaskStatus()
+
+    def _set_guess(self, pose: Pose) -> None:
+        """The FK's next guess (copied into the state's pose views)."""
+        g = self._guess
+        g.p[:] = pose.p
+        g.Q[:] = pose.Q
+        g.r[:] = pose.r
 
     def record_fields(self) -> list[FieldSpec]:
         return [("k_ref", "i8", ()), ("theta_d", "f8", (9,)), ("p_est", "f8", (3,)), ("Q_est", "f8", (3, 3)),
@@ -210,6 +238,94 @@ class HybridMotionTask(ReferenceTask):
     # -- inside the cycle ----------------------------------------------------------------------------------
     def step(self, k: int, now_s: float, position_rad: np.ndarray, velocity_rad_s: np.ndarray,
              torque_out: np.ndarray) -> TaskStatus:
+        ct = self._ct
+        if ct is None:
+            return self._step_general(k, now_s, position_rad, velocity_rad_s, torque_out)
+        t0 = _clock()
+        try:  # the kernels are compiled (compile_all): numba checks the types, ct_cycle the sizes
+            it = _ct_cycle(self.kin.leg_params, self.kin.platform_params, ct.params, self._limits, ct.mode,
+                           position_rad, velocity_rad_s, self.reference.packed, k, self._state)
+        except TypeError:
+            it = CK.CY_BAD_SHAPE
+        if it == CK.CY_BAD_SHAPE:
+            return self._step_general(k, now_s, position_rad, velocity_rad_s, torque_out)
+        t1 = _clock()
+        self.k_ref = k
+        if it >= 0:
+            self.fk_iterations = it
+            self.pose_est = self._guess
+            self._fk_fail_run = 0
+        else:
+            refused = self._refused(position_rad, torque_out, t0, t1)
+            if refused is not None:
+                return refused
+        try:
+            n_sat = ct.finish_into(self._work, self._q15, self._a15, torque_out)
+        except TypeError:
+            n_sat = -2
+        if n_sat == -2:  # torque_out is not a float64 (9,) array: through our own
+            n_sat = ct.finish_into(self._work, self._q15, self._a15, self._tau)
+            torque_out[:] = self._tau
+        t2 = _clock()
+        timings = self.timings_ns
+        timings["fk"] = t1 - t0
+        timings["control"] = t2 - t1
+        if n_sat < 0:
+            self.saturated = 0
+            torque_out[:] = 0.0
+            return self._control_stop(ct.output_stop(self.ctrl_state))
+        state = self.ctrl_state
+        self.ctrl_state = ControllerState(state.integral_rad_s, now_s, state.cycles + 1)
+        self.saturated = n_sat
+        return _OK
+
+    def _refused(self, position_rad: np.ndarray, torque_out: np.ndarray, t0: int, t1: int) -> TaskStatus | None:
+        """ct_cycle refused a stage (its codes in the state): the forward kinematics (the law then runs without
+        the pose, until fk_failures_max cycles in a row), the limits or the law's first half; None to go on."""
+        st = self._state
+        self.fk_iterations = int(st[CK.S_INFO])
+        fk = int(st[CK.S_FK])
+        if fk == K.FK_OK:
+            self.pose_est = self._guess
+            self._fk_fail_run = 0
+        else:
+            failed = self._fk_failed(self.kin.fk_failure(fk, st[CK.S_INFO:CK.S_INFO + K.FK_INFO]))
+            if failed is not None:
+                return failed
+        n = int(st[CK.S_LIMIT])
+        if n >= 0:
+            return self._limit_status(n, position_rad)
+        code = int(st[CK.S_CT])
+        if code == CK.CT_OK:
+            return None
+        assert self._ct is not None
+        res = self._ct.prepare_stop(code, self.ctrl_state)
+        self.timings_ns["fk"] = t1 - t0
+        self.timings_ns["control"] = time.perf_counter_ns() - t1
+        self.saturated = res.saturated
+        torque_out[:] = 0.0
+        return self._control_stop(res)
+
+    def _fk_failed(self, reason: str) -> TaskStatus | None:
+        """A cycle without a forward-kinematics pose: a fault after fk_failures_max in a row."""
+        self.pose_est = None
+        self._fk_fail_run += 1
+        if self._fk_fail_run > self.config.fk_failures_max:
+            return TaskStatus(False, "fk", f"forward kinematics failed {self._fk_fail_run} cycles in a row: {reason}")
+        return None
+
+    def _limit_status(self, n: int, position_rad: np.ndarray) -> TaskStatus:
+        lim = self._limits
+        return TaskStatus(False, "limits", f"motor {n % 3 + 1}-{n // 3 + 1} at {np.degrees(position_rad[n]):.2f} deg "
+                          f"is outside its limits [{np.degrees(lim[n, 0]):.1f}, {np.degrees(lim[n, 1]):.1f}] deg")
+
+    @staticmethod
+    def _control_stop(res: Any) -> TaskStatus:
+        return TaskStatus(False, "control", f"{res.status.value}: {res.reason}")
+
+    def _step_general(self, k: int, now_s: float, position_rad: np.ndarray, velocity_rad_s: np.ndarray,
+                      torque_out: np.ndarray) -> TaskStatus:
+        """The cycle of any law and input: forward kinematics, limits, the law's `compute`."""
         t0 = time.perf_counter_ns()
         guess = self._guess
         code, iterations, _res, reason = self.kin.forward_into(position_rad, guess, guess)
@@ -220,11 +336,9 @@ class HybridMotionTask(ReferenceTask):
             self.pose_est = guess
             self._fk_fail_run = 0
         else:
-            self.pose_est = None
-            self._fk_fail_run += 1
-            if self._fk_fail_run > self.config.fk_failures_max:
-                return TaskStatus(False, "fk", f"forward kinematics failed {self._fk_fail_run} cycles in a row: "
-                                  f"{reason}")
+            failed = self._fk_failed(reason)
+            if failed is not None:
+                return failed
         lim = self._limits
         n = _first_outside(position_rad, lim) if (type(position_rad) is np.ndarray and position_rad.dtype is _F64
                                                   and position_rad.flags.c_contiguous
@@ -233,9 +347,7 @@ class HybridMotionTask(ReferenceTask):
             bad = (position_rad < lim[:, 0]) | (position_rad > lim[:, 1])
             n = int(np.argmax(bad)) if bad.any() else -1
         if n >= 0:
-            return TaskStatus(False, "limits", f"motor {n % 3 + 1}-{n // 3 + 1} at "
-                              f"{np.degrees(position_rad[n]):.2f} deg is outside its limits "
-                              f"[{np.degrees(lim[n, 0]):.1f}, {np.degrees(lim[n, 1]):.1f}] deg")
+            return self._limit_status(n, position_rad)
         measured = MeasuredState(position_rad, velocity_rad_s, self.pose_est)
         res = self.controller.compute(now_s, measured, self.reference, k, self.ctrl_state)
         t2 = time.perf_counter_ns()
@@ -245,7 +357,7 @@ class HybridMotionTask(ReferenceTask):
         self.saturated = res.saturated
         if res.status.stop:
             torque_out[:] = 0.0
-            return TaskStatus(False, "control", f"{res.status.value}: {res.reason}")
+            return self._control_stop(res)
         torque_out[:] = res.torque_nm
         return _OK
 
