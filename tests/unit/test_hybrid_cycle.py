@@ -226,3 +226,35 @@ def test_forward_and_inverse_unchecked_give_what_the_checked_path_gives(desc, pl
     monkeypatch.setattr(K.fk_solve, "_can_compile", True)  # as before compile_all: every input checked
     monkeypatch.setattr(K.ik_solve, "_can_compile", True)
     assert run() == unchecked
+
+
+@pytest.mark.parametrize("kind", ["ct", "ct-static", "ct-cartesian"])
+def test_compute_unchecked_gives_what_the_checked_path_gives(desc, kind, monkeypatch):  # type: ignore[no-untyped-def]
+    kin = HybridKinematics(desc, "pa2")
+    traj = build_test_trajectory(kin, TrajectoryConfig(), T)
+    law = build_controller(ControllerConfig(kind=kind), kinematics=kin, period_s=T)
+    rng = np.random.default_rng(4)
+    assert not CK.ct_prepare._can_compile
+    inputs: list[MeasuredState] = []
+    for j, k in enumerate(rng.integers(0, traj.n_samples, 30)):
+        th = traj.theta[k] + rng.normal(scale=0.01, size=9)
+        fk = kin.forward(th, traj.pose(int(k)))
+        inputs.append(MeasuredState(th, traj.theta_dot[k] + rng.normal(scale=0.3, size=9), fk.pose if j % 5 else None))
+    th, pose = inputs[1].theta, inputs[1].pose
+    assert pose is not None
+    inputs += [MeasuredState(list(th), th.copy(), pose), MeasuredState(th[:8], th, pose),  # type: ignore[arg-type]
+               MeasuredState(th, th, Pose(pose.p, pose.Q.reshape(9), pose.r)),
+               MeasuredState(th, th, Pose(pose.p[:2], pose.Q, pose.r)), MeasuredState(th, th, object()),  # type: ignore[arg-type]
+               MeasuredState(th.astype(np.float32), th, pose), MeasuredState(np.full(9, math.nan), th, pose)]
+
+    def run() -> list[Any]:
+        out: list[Any] = []
+        for j, m in enumerate(inputs):
+            res = law.compute(j * T, m, traj, 7 * j, ControllerState())
+            out.append((res.torque_nm.tobytes(), res.status, res.reason, res.saturated, res.state))
+        return out
+
+    unchecked = run()
+    monkeypatch.setattr(CK.ct_prepare, "_can_compile", True)  # as before compile_all: every input checked
+    assert run() == unchecked
+    assert len({r[1] for r in unchecked}) >= 2

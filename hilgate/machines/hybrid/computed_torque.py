@@ -44,7 +44,8 @@ _OK = ControlStatus.OK
 _STOP: dict[int, tuple[ControlStatus, str]] = {
     CK.CT_SINGULAR: (ControlStatus.MODEL_SINGULAR, "Singular matrix"),
     CK.CT_JOINTS_NOT_FINITE: (ControlStatus.INPUT_NOT_FINITE, "measured joints not finite"),
-    CK.CT_POSE_NOT_FINITE: (ControlStatus.INPUT_NOT_FINITE, "measured pose not finite")}
+    CK.CT_POSE_NOT_FINITE: (ControlStatus.INPUT_NOT_FINITE, "measured pose not finite"),
+    CK.CT_BAD_SHAPE: (ControlStatus.INPUT_NOT_FINITE, "reference rows or work buffer of the wrong size")}
 
 
 _f64 = f64
@@ -122,20 +123,27 @@ class ComputedTorqueController:
 
     def _compute(self, time_s: float, measured: MeasuredState, trajectory: JointTrajectory, k: int,
                  state: ControllerState) -> ControlResult:
-        th = _f64(measured.theta)
-        thd = _f64(measured.theta_dot)
-        if th.shape != (9,) or thd.shape != (9,):
-            return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured joints not finite")
         pose = measured.pose
-        if pose is None:
-            p, Q, r = self._no_pose
-        else:
-            p, Q, r = _f64(pose.p), _f64(pose.Q), _f64(pose.r)
-            if p.shape != (3,) or r.shape != (3,) or Q.shape != (3, 3):
-                return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured pose not finite")
+        p, Q, r = self._no_pose if pose is None else (pose.p, pose.Q, pose.r)
         work = self._work
-        code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, th, thd,
-                           pose is not None, p, Q, r, trajectory.packed, k, work)
+        code = CK.CT_BAD_SHAPE
+        if not _ct_prepare._can_compile:  # compiled: numba checks the types, the kernel the sizes
+            try:
+                code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, measured.theta,
+                                   measured.theta_dot, pose is not None, p, Q, r, trajectory.packed, k, work)
+            except TypeError:
+                pass
+        if code == CK.CT_BAD_SHAPE:  # not compiled yet, or arrays to convert and check
+            th = _f64(measured.theta)
+            thd = _f64(measured.theta_dot)
+            if th.shape != (9,) or thd.shape != (9,):
+                return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured joints not finite")
+            if pose is not None:
+                p, Q, r = _f64(pose.p), _f64(pose.Q), _f64(pose.r)
+                if p.shape != (3,) or r.shape != (3,) or Q.shape != (3, 3):
+                    return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured pose not finite")
+            code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, th, thd,
+                               pose is not None, p, Q, r, trajectory.packed, k, work)
         if code:
             return self.prepare_stop(code, state)
         tau = np.empty(9)

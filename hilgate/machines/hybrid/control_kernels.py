@@ -40,7 +40,7 @@ CT_SIZE = 41
 W_Q, W_A, W_JAC, W_F = 0, 15, 30, 57
 WORK_SIZE = 66
 # ct_prepare codes
-CT_OK, CT_SINGULAR, CT_JOINTS_NOT_FINITE, CT_POSE_NOT_FINITE = 0, 1, 2, 3
+CT_OK, CT_SINGULAR, CT_JOINTS_NOT_FINITE, CT_POSE_NOT_FINITE, CT_BAD_SHAPE = 0, 1, 2, 3, 4
 # ---- STATE: the hybrid motion task's cycle state (float64, STATE_SIZE), ct_cycle's in/out: the pose (p, Q
 # row-major, r: the FK's guess, overwritten by its solution), the FK's info (kernels.FK_INFO), the codes of
 # the three stages (S_FK: fk_solve's, S_LIMIT: the first motor outside its limits or -1, S_CT: ct_prepare's)
@@ -190,7 +190,11 @@ def ct_prepare(LEG, PLAT, CT, mode, th, thd, has_pose, p, Q, r, ref, k, work):  
     """First half of C1-C3 (mode 1, 2, 3) at sample k (clamped) of the packed reference ref (N, REF_SIZE): the
     leg Jacobians (work[W_JAC:]), the tip forces (work[W_F:]; C1's equal share when mode is 1 or there is no
     pose) and the RNEA input q_tree, a_tree (work[W_Q:], work[W_A:]). Returns CT_OK, CT_SINGULAR (K), or
-    CT_JOINTS_NOT_FINITE / CT_POSE_NOT_FINITE (then nothing is computed)."""
+    CT_JOINTS_NOT_FINITE / CT_POSE_NOT_FINITE (then nothing is computed); CT_BAD_SHAPE (nothing computed) when an
+    array has not its size."""
+    if (th.shape[0] != 9 or thd.shape[0] != 9 or ref.shape[1] != REF_SIZE or work.shape[0] < WORK_SIZE
+            or (has_pose and (p.shape[0] != 3 or Q.shape[0] != 3 or Q.shape[1] != 3 or r.shape[0] != 3))):
+        return CT_BAD_SHAPE
     total = 0.0
     for j in range(9):
         total += th[j] + thd[j]
