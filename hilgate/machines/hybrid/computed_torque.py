@@ -132,7 +132,7 @@ class ComputedTorqueController:
                 code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, measured.theta,
                                    measured.theta_dot, pose is not None, p, Q, r, trajectory.packed, k, work)
             except TypeError:
-                pass
+                code = CK.CT_BAD_SHAPE
         if code == CK.CT_BAD_SHAPE:  # not compiled yet, or arrays to convert and check
             th = _f64(measured.theta)
             thd = _f64(measured.theta_dot)

@@ -20,10 +20,9 @@ from typing import Any
 import numpy as np
 
 from hilgate import compiled
-from hilgate.configio import from_table
 from hilgate.errors import KinematicsError
 from hilgate.executive import TaskStatus
-from hilgate.machines.base import ReferenceTask
+from hilgate.machines.base import ReferenceTask, sections_of
 from hilgate.machines.hybrid import control_kernels as CK
 from hilgate.machines.hybrid import kernels as K
 from hilgate.machines.hybrid.computed_torque import ComputedTorqueController
@@ -33,7 +32,6 @@ from hilgate.machines.hybrid.controllers import (
     ControllerState,
     MeasuredState,
     build_controller,
-    load_controller_config,
 )
 from hilgate.machines.hybrid.description import HybridDescription, Pose
 from hilgate.machines.hybrid.record_pack import TASK_FIELDS, TASK_KINDS, pack_task
@@ -65,13 +63,11 @@ class TaskConfig:
 
 
 def task_config_from_rig(rig: Any) -> TaskConfig:
-    """The [controller] and [trajectory] tables of a rig, strictly (ConfigError names file and key)."""
-    src = str(rig.path)
-    return TaskConfig(
-        controller=load_controller_config(rig.controller, source=src),
-        trajectory=from_table(TrajectoryConfig, rig.trajectory, source=src, key="trajectory"),
-        fk_failures_max=rig.executive.fk_failures_max,
-    )
+    """The task configuration of a loaded hybrid rig: its typed [controller] and [trajectory] sections (read
+    strictly when the rig was loaded) and the executive's fk_failures_max; ConfigError for another kind."""
+    sec = sections_of(rig, "hybrid")
+    return TaskConfig(controller=sec.controller, trajectory=sec.trajectory,
+                      fk_failures_max=rig.executive.fk_failures_max)
 
 
 class HybridMotionTask(ReferenceTask):
