@@ -187,6 +187,20 @@ def new_io(n: int) -> tuple[array, array, np.ndarray, np.ndarray]:
     return ins, outs, np.frombuffer(ins).reshape(n, K.IN_SIZE), np.frombuffer(outs).reshape(n, K.OUT_SIZE)
 
 
+def new_bank(n: int) -> tuple[np.ndarray, memoryview]:
+    """The array of a bank of n axes (`drives.bank`: one row each, `axis_kernels.B_` layout, zeros) and a flat
+    view of it, which the caller reads and writes by `row * BANK_SIZE + column` (a Python float each, no numpy
+    scalar)."""
+    bank = np.zeros((n, K.BANK_SIZE))
+    return bank, memoryview(bank).cast("B").cast("d")
+
+
+def bank_rows(bank: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """An axis's `rows` (state, noise, jitter, jitter factor) in row i of a bank's array: views."""
+    return (bank[i:i + 1, K.B_ST:K.B_IN], bank[i:i + 1, K.B_NOISE:K.B_JITTER],
+            bank[i:i + 1, K.B_JITTER:K.B_JITTER_EXP], bank[i:i + 1, K.B_JITTER_EXP:K.BANK_SIZE])
+
+
 class EffectsServoAxis(ServoAxis):
     """A `ServoAxis` with the bench effects (see the module docstring for the model).
 
@@ -391,12 +405,16 @@ class EffectsServoAxis(ServoAxis):
         K.follow_rows(self.rows[0], inputs, out)
         self.finish_follow(outs[K.OUT_TORQUE], outs[K.OUT_TORQUE_ACTUAL], outs[K.OUT_LIMITED])
 
-    def finish_follow(self, torque: float, torque_actual: float, limited: float) -> None:
-        """A follow kernel's outputs (OUT_TORQUE, OUT_TORQUE_ACTUAL, OUT_LIMITED): statusword pattern, torque
-        actual, the torque on the load."""
+    def finish_follow(self, torque: float, torque_actual: float, limited: float, stored: float = 0.0) -> None:
+        """A follow kernel's outputs (OUT_TORQUE, OUT_TORQUE_ACTUAL, OUT_LIMITED, OUT_STORED): statusword
+        pattern, torque actual, the torque on the load (`stored`: the kernel stored it in the load's array
+        already, as `apply_torque` would have)."""
         self.statusword = self.sw_limited if limited else self.sw_following
         self.torque_actual = int(torque_actual)
-        self.apply_torque(torque)
+        if stored:
+            self.torque_nm = torque
+        else:
+            self.apply_torque(torque)
 
     # ======================================================================================================
     # outside the synchronous step

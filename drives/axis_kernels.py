@@ -40,8 +40,26 @@ ST_SIZE = 54
 # ---- IN / OUT: a SYNC's inputs and outputs -----------------------------------------------------------------
 IN_ANGLE, IN_VELOCITY, IN_READ_OK, IN_TARGET, IN_FOLLOW = range(5)
 IN_SIZE = 5
-OUT_STATUS, OUT_POSITION, OUT_SPEED, OUT_TORQUE, OUT_TORQUE_ACTUAL, OUT_LIMITED = range(6)
-OUT_SIZE = 6
+OUT_STATUS, OUT_POSITION, OUT_SPEED, OUT_TORQUE, OUT_TORQUE_ACTUAL, OUT_LIMITED, OUT_STORED = range(7)
+OUT_SIZE = 7
+# ---- a bank's row (`drives.bank`): everything of one axis in one row of one array, so that a kernel call for every
+# axis of a bus takes one array: ST, IN, OUT, the axis's link to its load's arrays (set when the bank is built), its
+# three random blocks
+B_ST = 0
+B_IN = B_ST + ST_SIZE
+B_OUT = B_IN + IN_SIZE
+B_LINK = B_OUT + OUT_SIZE
+# the link: L_GATHER 1 = the sample reads angle and velocity from the state arrays the call is given (qpos at
+# L_QADR, qvel at L_VADR, the motor's angle (home + q) * scale: `plant.core.MotorAxis.read`), else IN_ANGLE and
+# IN_VELOCITY; L_SINK 1 = the output step stores a valid torque (finite, |torque| <= L_LIMIT) at L_MOTOR of the
+# torque array (`plant.core.MujocoPlant._store_torque`; OUT_STORED says whether it did: an invalid torque takes
+# the load's own path, which reports it)
+L_GATHER, L_QADR, L_VADR, L_SCALE, L_HOME, L_SINK, L_MOTOR, L_LIMIT = range(8)
+LINK_SIZE = 8
+B_NOISE = B_LINK + LINK_SIZE
+B_JITTER = B_NOISE + BLOCK
+B_JITTER_EXP = B_JITTER + BLOCK
+BANK_SIZE = B_JITTER_EXP + BLOCK
 # sample status: OK; FAILED (the load failed or returned NaN/inf; the state kept but for the random numbers the
 # sample had drawn when the value failed: none when the angle read failed or was infinite with a cyclic error,
 # the noise when the counts were not finite, the noise and the jitter after)
@@ -275,6 +293,55 @@ def follow_rows(st, inputs, out):  # type: ignore[no-untyped-def]
     for i in range(st.shape[0]):
         if inputs[i, IN_FOLLOW] != 0.0:
             _follow_one(st[i], inputs[i, IN_TARGET], out[i])
+
+
+@kernel()
+def _gather(link, qpos, qvel):  # type: ignore[no-untyped-def]
+    """(angle, velocity) of a linked load from its state arrays, as `plant.core.MotorAxis.read` computes them."""
+    q = qpos[int(link[L_QADR])]
+    v = qvel[int(link[L_VADR])]
+    scale = link[L_SCALE]
+    home = link[L_HOME]
+    if scale == 1.0 and home == 0.0:
+        return q, v
+    return (home + q) * scale, v * scale
+
+
+@kernel(f"int64({_A2}, float64, float64[::1], float64[::1])")
+def sample_bank(bank, now, qpos, qvel):  # type: ignore[no-untyped-def]
+    """`_sample_one` for every row of a bank (B_ layout); a row whose IN_READ_OK is set and whose load is linked
+    (L_GATHER) reads its angle and velocity from `qpos` / `qvel` first. Returns the number of random blocks used
+    up (to refill)."""
+    used = 0
+    for i in range(bank.shape[0]):
+        r = bank[i]
+        read_ok = r[B_IN + IN_READ_OK]
+        angle = r[B_IN + IN_ANGLE]
+        velocity = r[B_IN + IN_VELOCITY]
+        if read_ok != 0.0 and r[B_LINK + L_GATHER] != 0.0:
+            angle, velocity = _gather(r[B_LINK:B_NOISE], qpos, qvel)
+        used += _sample_one(r[B_ST:B_IN], angle, velocity, read_ok, now, r[B_NOISE:B_JITTER],
+                            r[B_JITTER:B_JITTER_EXP], r[B_JITTER_EXP:BANK_SIZE], r[B_OUT:B_LINK])
+    return used
+
+
+@kernel(f"void({_A2}, float64[::1])")
+def follow_bank(bank, torques):  # type: ignore[no-untyped-def]
+    """`_follow_one` for every row of a bank whose IN_FOLLOW is set (cleared here); the torque of a row whose load
+    is linked (L_SINK) stored in `torques` when it is valid (OUT_STORED)."""
+    for i in range(bank.shape[0]):
+        r = bank[i]
+        if r[B_IN + IN_FOLLOW] == 0.0:
+            continue
+        r[B_IN + IN_FOLLOW] = 0.0
+        out = r[B_OUT:B_LINK]
+        _follow_one(r[B_ST:B_IN], r[B_IN + IN_TARGET], out)
+        out[OUT_STORED] = 0.0
+        if r[B_LINK + L_SINK] != 0.0:
+            tau = out[OUT_TORQUE]
+            if math.isfinite(tau) and abs(tau) <= r[B_LINK + L_LIMIT]:
+                torques[int(r[B_LINK + L_MOTOR])] = tau
+                out[OUT_STORED] = 1.0
 
 
 @kernel(f"void({_A2}, float64)")

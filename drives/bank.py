@@ -38,9 +38,10 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
+import numpy as np
 
 from drives import axis_kernels as K
-from drives.axis_effects import EffectsServoAxis, new_io, new_rows
+from drives.axis_effects import EffectsServoAxis, bank_rows, new_bank
 from drives.axis_kernels import (
     IN_ANGLE,
     IN_FOLLOW,
@@ -51,6 +52,7 @@ from drives.axis_kernels import (
     OUT_POSITION,
     OUT_SPEED,
     OUT_STATUS,
+    OUT_STORED,
     OUT_TORQUE,
     OUT_TORQUE_ACTUAL,
 )
@@ -59,9 +61,11 @@ from drives.protocol import FrameData, Handler, NmtState
 
 _OPERATIONAL = NmtState.OPERATIONAL
 
-# (handler, drive, its own `send` on the bus, its SYNC consumer, its PDO engine, its counters, its axis, the
-# axis's CST output step, the offsets of its inputs and outputs in the bank's buffers)
-Member = tuple[Handler, Any, Callable[[can.Message], None], Any, Any, Any, Any, Any, int, int]
+# (handler, drive, its own `send` on the bus, its SYNC consumer, its PDO engine, whether its load is linked (read by
+# the sample kernel), its axis, the axis's CST output step, the offsets of its inputs and outputs in the bank's
+# flat view)
+Member = tuple[Handler, Any, Callable[[can.Message], None], Any, Any, bool, Any, Any, int, int]
+_NO_STATE = np.zeros(0)
 Failed = Callable[[Any, Exception, str], None]
 
 
@@ -80,18 +84,41 @@ class SyncBank:
     error, what)` (its step ends there, as on the per-node path). Called only while every drive's `send` is its
     own (the emulator checks). Building a bank moves the axes' state into its arrays."""
 
-    __slots__ = ("plan", "_arrays", "_ins", "_outs", "_plain", "_follows")
+    __slots__ = ("plan", "_bank", "_flat", "_source", "_torques", "_plain", "_follows")
 
     def __init__(self, targets: Sequence[tuple[Handler, EmulatedDrive]]) -> None:
+        n = len(targets)
+        self._bank, self._flat = new_bank(n)
+        self._source: Any = None  # the loads' owner whose arrays the kernels read and write (`_link`)
+        self._torques = _NO_STATE
+        linked = [self._link(i, d) for i, (_, d) in enumerate(targets)]
+        w = K.BANK_SIZE
         self.plan: tuple[Member, ...] = tuple(
-            (handler, d, d.send, d.sync, d.pdo, d.counters, d.axis, d.axis.follow_target_sync, i * K.IN_SIZE,
-             i * K.OUT_SIZE) for i, (handler, d) in enumerate(targets))
-        n = len(self.plan)
-        self._ins, self._outs, inputs, out = new_io(n)
-        self._arrays = (*new_rows(n), inputs, out)
+            (handler, d, d.send, d.sync, d.pdo, linked[i], d.axis, d.axis.follow_target_sync, i * w + K.B_IN,
+             i * w + K.B_OUT) for i, (handler, d) in enumerate(targets))
         self._plain = [False] * n
         self._follows: list[tuple[Any, Any, int]] = []  # (drive, axis, outputs offset) of this SYNC's CST steps
         self._hold()
+
+    def _link(self, i: int, d: EmulatedDrive) -> bool:
+        """Link row i to its drive's load when the load offers it (`bank_link`: a plant's motor, whose state the
+        sample kernel reads and whose torque the output kernel stores, in the arrays of the first such load's
+        plant) and the axis reads and drives exactly that load; else the bank calls the load."""
+        load = d.load
+        bank_link = getattr(load, "bank_link", None)
+        axis = d.axis
+        if bank_link is None or axis.load_read != load.read or axis.load_apply != load.apply_torque:
+            return False
+        source, qadr, vadr, scale, home, motor, limit = bank_link()
+        if self._source is None:
+            self._source = source
+            self._torques = source.motor_torques
+        elif source is not self._source:
+            return False
+        row = self._bank[i, K.B_LINK:K.B_NOISE]
+        row[[K.L_GATHER, K.L_QADR, K.L_VADR, K.L_SCALE, K.L_HOME, K.L_SINK, K.L_MOTOR, K.L_LIMIT]] = (
+            1.0, qadr, vadr, scale, home, 1.0, motor, limit)
+        return True
 
     def handler(self, per_node: Handler, starts_cycle: Callable[[FrameData, float], bool],
                 send_batch: Callable[[list[can.Message], list[tuple[Any, int]]], None], failed: Failed,
@@ -122,39 +149,45 @@ class SyncBank:
         """Every axis's state into its row of the bank's arrays (at the start, and again if another bank of the
         same drives took them since: the emulator builds one per route table)."""
         for i, m in enumerate(self.plan):
-            m[6].move_rows(tuple(a[i:i + 1] for a in self._arrays[:4]))
+            m[6].move_rows(bank_rows(self._bank, i))
 
     def run(self, data: FrameData, now_s: float, batch: list[can.Message], marks: list[tuple[Any, int]],
             failed: Failed, what: str) -> None:
         """The samples of the bus in one kernel call, the drives' SYNC steps, the CST output steps in one kernel
-        call. (The kernels' inputs and outputs are written and read through Python `array`s: a Python float in
-        and out, without a numpy scalar.)"""
-        st, noise, jitter, jitter_exp, inputs, out = self._arrays
-        ins, outs = self._ins, self._outs
+        call. (The kernels' inputs and outputs are written and read through a flat memoryview of the bank's
+        array: a Python float in and out, without a numpy scalar.)"""
+        bank = self._bank
+        flat = self._flat
         plan = self.plan
         for m in plan:
-            if m[6].rows[0].base is not st:
+            if m[6].rows[0].base is not bank:
                 self._hold()
                 break
         n = len(data)
         plain = self._plain
-        # the SYNC watch and the load of every plain drive (a drive that is not plain is sampled by its own path):
-        # (SyncConsumer.on_sync of an operational node whose SYNC is well formed and watched)
-        for i, (_, d, _, sync, pdo, _, axis, _, j, _) in enumerate(plan):
+        # the SYNC watch and the load of every plain drive (a drive that is not plain is sampled by its own path;
+        # a linked load is read by the kernel): (SyncConsumer.on_sync of an operational node whose SYNC is well
+        # formed and watched)
+        for i, (_, d, _, sync, pdo, linked, axis, _, j, _) in enumerate(plan):
             if not (d.nmt_state is _OPERATIONAL and n == sync.length and not sync.length_error and not sync.lost
                     and pdo.every_sync is not None and not pdo.latched):
                 plain[i] = False
-                ins[j + IN_READ_OK] = 0.0
+                flat[j + IN_READ_OK] = 0.0
                 continue
             plain[i] = True
             d.now_s = now_s
             sync.watch(now_s)
+            if linked:
+                flat[j + IN_READ_OK] = 1.0
+                continue
             try:
-                ins[j + IN_ANGLE], ins[j + IN_VELOCITY] = axis.load_read()
-                ins[j + IN_READ_OK] = 1.0
+                flat[j + IN_ANGLE], flat[j + IN_VELOCITY] = axis.load_read()
+                flat[j + IN_READ_OK] = 1.0
             except Exception:  # a failing load (the sample fails, as `sample` reports it)
-                ins[j + IN_READ_OK] = 0.0
-        if K.sample_rows(st, inputs, float(now_s), noise, jitter, jitter_exp, out):
+                flat[j + IN_READ_OK] = 0.0
+        source = self._source
+        qpos, qvel = source.motor_state() if source is not None else (_NO_STATE, _NO_STATE)
+        if K.sample_bank(bank, float(now_s), qpos, qvel):
             for m in plan:
                 m[6].refill_blocks()
         collect = batch.append
@@ -165,12 +198,12 @@ class SyncBank:
                 if not plain[i]:
                     handler(data, now_s)  # the per-node path
                 else:
-                    if not axis.finish_sample(outs[k + OUT_STATUS], outs[k + OUT_POSITION], outs[k + OUT_SPEED]):
+                    if not axis.finish_sample(flat[k + OUT_STATUS], flat[k + OUT_POSITION], flat[k + OUT_SPEED]):
                         d._input_failed()
                     pdo.on_sync()  # its TPDOs (into the batch: `send` is `collect`), then the latched RPDO
                     if d._outputs == follow:  # cyclic synchronous torque: in the kernel call below
-                        ins[j + IN_TARGET] = axis.target_torque
-                        ins[j + IN_FOLLOW] = 1.0
+                        flat[j + IN_TARGET] = axis.target_torque
+                        flat[j + IN_FOLLOW] = 1.0
                         follows.append((d, axis, k))
                     else:
                         d._outputs()
@@ -181,12 +214,11 @@ class SyncBank:
             marks.append((d, len(batch)))
         if not follows:
             return
-        K.follow_rows(st, inputs, out)
-        for m in plan:
-            ins[m[8] + IN_FOLLOW] = 0.0
+        K.follow_bank(bank, self._torques)  # (IN_FOLLOW cleared)
         for d, axis, k in follows:
             try:
-                axis.finish_follow(outs[k + OUT_TORQUE], outs[k + OUT_TORQUE_ACTUAL], outs[k + OUT_LIMITED])
+                axis.finish_follow(flat[k + OUT_TORQUE], flat[k + OUT_TORQUE_ACTUAL], flat[k + OUT_LIMITED],
+                                   flat[k + OUT_STORED])
             except Exception as err:
                 failed(d, err, what)
         follows.clear()

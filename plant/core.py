@@ -68,8 +68,7 @@ class MotorAxis:
         self._home = home
 
     def read(self) -> tuple[float, float]:
-        p = self._plant
-        qpos, qvel = (p._qpos, p._qvel) if p._fault is None else (p._good_qpos, p._good_qvel)
+        qpos, qvel = self._plant.motor_state()
         if self._scale == 1.0 and self._home == 0.0:
             return float(qpos[self._qadr]), float(qvel[self._vadr])
         return (self._home + float(qpos[self._qadr])) * self._scale, float(qvel[self._vadr]) * self._scale
@@ -79,6 +78,15 @@ class MotorAxis:
 
     def set_holding_brake(self, engaged: bool) -> None:
         self._plant._set_brake(self.motor, engaged)
+
+    def bank_link(self) -> tuple[MujocoPlant, int, int, float, float, int, float]:
+        """What a bank of drives (`drives.bank`) needs to do `read` and `apply_torque` of this motor in one
+        compiled call with the plant's other motors: (the plant, whose `motor_state()` gives the state arrays
+        `read` reads now and `motor_torques` the array `apply_torque` stores a valid torque in; qpos address,
+        dof address, scale, home, motor index, the largest valid |torque|). An invalid torque (not finite, or
+        beyond it) goes through `apply_torque`, which makes it the plant fault."""
+        p = self._plant
+        return p, self._qadr, self._vadr, self._scale, self._home, self.motor, p._torque_limit_nm
 
 
 class MujocoPlant:
@@ -119,6 +127,15 @@ class MujocoPlant:
         self._steps = 0
         self._warnings0 = self._warning_count.tobytes()
         self._warnings0_counts[:] = self._warning_count
+
+    def motor_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) the motors' `read` reads now: the state, or after a fault the last good state."""
+        return (self._qpos, self._qvel) if self._fault is None else (self._good_qpos, self._good_qvel)
+
+    @property
+    def motor_torques(self) -> np.ndarray:
+        """The array `_store_torque` stores a valid torque in (MuJoCo's ctrl)."""
+        return self._ctrl  # type: ignore[no-any-return]
 
     def motor_label(self, i: int) -> str:
         return f"motor {i}"

@@ -8,6 +8,7 @@ be compared value by value.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from drives import axis_effects
 from drives import axis_kernels as K
@@ -230,3 +231,21 @@ class EffectsServoAxis(axis_effects.EffectsServoAxis):
                               self._cog, self._cog_order, self._cog_phase, self._peak_nm)
         self.apply_torque(torque)
 
+
+
+def gather(qpos: Any, qvel: Any, qadr: int, vadr: int, scale: float, home: float) -> tuple[float, float]:
+    """A linked load's (angle, velocity) from the state arrays (plant.core.MotorAxis.read's formula), which the
+    bank's sample kernel reads itself."""
+    q, v = float(qpos[qadr]), float(qvel[vadr])
+    if scale == 1.0 and home == 0.0:
+        return q, v
+    return (home + q) * scale, v * scale
+
+
+def store_torque(torques: Any, motor: int, torque_nm: float, limit_nm: float) -> bool:
+    """A torque into the torque array as plant.core.MujocoPlant._store_torque stores a valid one (finite, |torque|
+    <= the limit); False, nothing stored, for an invalid one (the plant's own path reports it)."""
+    if not math.isfinite(torque_nm) or abs(torque_nm) > limit_nm:
+        return False
+    torques[motor] = torque_nm
+    return True

@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drives import axis_kernels as K
-from drives.axis_effects import EffectsServoAxis
+from drives.axis_effects import EffectsServoAxis, bank_rows, new_bank
 from drives.bank import SyncBank
 from drives.drive import IDEAL_DRIVE, DriveCounters, DriveParameters
 from drives.load import InertiaLoad
@@ -170,6 +170,94 @@ def test_the_loop_profile_kernel_is_the_oracles() -> None:
         assert K.loop_profile(delay, period, tau) == oracle.current_loop_profile(delay, period, tau)
 
 
+class OracleMotor(ScriptLoad):
+    """The oracle's side of a linked load: read from the state arrays and a torque stored into the torque array, in
+    Python (tests/oracles/drive_axis.py); an invalid torque recorded as the plant's own path would get it."""
+
+    def __init__(self, qpos: np.ndarray, qvel: np.ndarray, torques: np.ndarray, link: tuple[Any, ...]) -> None:
+        super().__init__()
+        self.arrays, self.torque_array, self.link = (qpos, qvel), torques, link
+
+    def read(self) -> tuple[float, float]:
+        qadr, vadr, scale, home, _, _ = self.link
+        return oracle.gather(*self.arrays, qadr, vadr, scale, home)
+
+    def apply_torque(self, torque_nm: float) -> None:
+        *_, motor, limit = self.link
+        if not oracle.store_torque(self.torque_array, motor, torque_nm, limit):
+            self.torques.append(torque_nm)
+
+
+_bank_syncs = st.lists(st.tuples(
+    st.lists(_values, min_size=8, max_size=8),  # qpos
+    st.lists(_values, min_size=8, max_size=8),  # qvel
+    st.lists(st.tuples(st.booleans(), st.booleans(), st.integers(-3000, 3000)), min_size=4, max_size=4),
+    st.sampled_from([1.0, 1.0, 1.0, 0.3, 2.5])), min_size=1, max_size=60)
+
+
+@settings(max_examples=40, deadline=None)
+@given(params=_params, syncs=_bank_syncs)
+def test_the_bank_kernels_give_the_oracles_numbers(params: DriveParameters, syncs: list[Any]) -> None:
+    """sample_bank / follow_bank over four rows (two linked to state and torque arrays with and without a scale and
+    home, two reading their own inputs), each row sampled or not and followed or not at each SYNC, against four
+    oracle axes stepped on their own."""
+    if params.current_loop_delay_s + params.sync_jitter_s >= PERIOD_S:
+        params = dataclasses.replace(params, sync_jitter_s=0.0)
+    links = ((3, 5, 1.0, 0.0, 2, 1.55), (6, 1, 7.5, -0.25, 0, 1.4), None, None)  # qadr, vadr, scale, home, motor, lim
+    qpos, qvel = np.zeros(8), np.zeros(8)
+    torques, oracle_torques = np.zeros(3), np.zeros(3)
+    bank, flat = new_bank(4)
+    kernel, oracles = [], []
+    for i, link in enumerate(links):
+        axis, load, clock = _axis(EffectsServoAxis, params, i + 1)
+        o_axis, o_load, o_clock = _axis(oracle.EffectsServoAxis, params, i + 1)
+        if link is not None:
+            o_axis.load_read, o_axis.load_apply = (
+                (o_load := OracleMotor(qpos, qvel, oracle_torques, link)).read, o_load.apply_torque)
+            bank[i, K.B_LINK:K.B_NOISE] = (1.0, link[0], link[1], link[2], link[3], 1.0, link[4], link[5])
+        axis.move_rows(bank_rows(bank, i))
+        for a in (axis, o_axis):
+            a.set_cycle_period(PERIOD_S)
+        kernel.append((axis, load, clock))
+        oracles.append((o_axis, o_load, o_clock))
+    w = K.BANK_SIZE
+    now = 0.0
+    for q, v, rows, periods in syncs:
+        now += periods * PERIOD_S
+        qpos[:], qvel[:] = q, v
+        for i, (sampled, _, _) in enumerate(rows):
+            axis, load, clock = kernel[i]
+            clock.now_s = oracles[i][2].now_s = now
+            load.angle, load.velocity = oracles[i][1].angle, oracles[i][1].velocity = q[i], v[i]
+            flat[i * w + K.B_IN + K.IN_READ_OK] = 1.0 if sampled else 0.0
+            flat[i * w + K.B_IN + K.IN_ANGLE], flat[i * w + K.B_IN + K.IN_VELOCITY] = q[i], v[i]
+        if K.sample_bank(bank, now, qpos, qvel):
+            for axis, _, _ in kernel:
+                axis.refill_blocks()
+        for i, (sampled, followed, target) in enumerate(rows):
+            axis, o_axis = kernel[i][0], oracles[i][0]
+            if sampled:
+                out = i * w + K.B_OUT
+                ok = axis.finish_sample(flat[out + K.OUT_STATUS], flat[out + K.OUT_POSITION], flat[out + K.OUT_SPEED])
+                assert ok == o_axis.sample()
+            if followed:
+                axis.target_torque = o_axis.target_torque = target
+                flat[i * w + K.B_IN + K.IN_TARGET] = target
+                flat[i * w + K.B_IN + K.IN_FOLLOW] = 1.0
+                o_axis.follow_target_sync()
+        K.follow_bank(bank, torques)
+        for i, (_, followed, _) in enumerate(rows):
+            assert flat[i * w + K.B_IN + K.IN_FOLLOW] == 0.0
+            if followed:
+                out = i * w + K.B_OUT
+                kernel[i][0].finish_follow(flat[out + K.OUT_TORQUE], flat[out + K.OUT_TORQUE_ACTUAL],
+                                           flat[out + K.OUT_LIMITED], flat[out + K.OUT_STORED])
+        for (axis, load, _), (o_axis, o_load, _) in zip(kernel, oracles, strict=True):
+            _same(axis, o_axis, load, o_load)
+            assert repr(axis.torque_nm) == repr(o_axis.torque_nm)
+        assert np.array_equal(torques, oracle_torques)
+
+
 # -- a bus stepped by the bank against the per-node path ---------------------------------------------------
 class FailingInertia(InertiaLoad):
     """An inertia whose read fails while `fail` is set."""
@@ -320,8 +408,7 @@ def test_a_second_bank_of_the_same_drives_takes_their_state_over() -> None:
         assert axis.rows[0].base is not None and np.array_equal(axis.rows[0], before)
         route = rig.emulator._lanes[0].routes[0x080][0]
         route(b"", rig.now_s)  # the emulator's own bank takes them back, with what the other one holds
-        arrays: Any = other._arrays
-        assert axis.rows[0].base is not arrays[0]
+        assert axis.rows[0].base is not other._bank
     finally:
         rig.close()
 
@@ -333,7 +420,8 @@ def test_a_bench_drive_has_its_kernels_compiled_when_it_is_built() -> None:
 
     _axis(EffectsServoAxis, DriveParameters(), 1)
     kernels = [k for k in compiled.REGISTRY if k.name.rpartition(".")[0] == "drives.axis_kernels"]
-    assert {k.name.rpartition(".")[2] for k in kernels} >= {"sample_rows", "follow_rows", "set_period", "encoder"}
+    assert {k.name.rpartition(".")[2] for k in kernels} >= {"sample_rows", "follow_rows", "sample_bank", "follow_bank",
+                                                               "set_period", "encoder"}
     for k in kernels:
         assert len(k.dispatcher.signatures) >= len(k.signatures), k.name
         assert not k.dispatcher._can_compile, k.name
