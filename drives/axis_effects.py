@@ -393,7 +393,8 @@ class EffectsServoAxis(ServoAxis):
         False when the sample failed."""
         if status:
             return False
-        self.store_actuals(int(position), int(speed))
+        self.position_actual = int(position)  # (in int32 already: the kernel wraps and clamps as store_actuals)
+        self.velocity_actual = int(speed)
         return True
 
     def follow_target_sync(self) -> None:

@@ -8,7 +8,7 @@ the test oracle in tests/oracles/drive_axis.py.
 Layouts: `ST` the state of an axis (float64, ST_SIZE: its constants, the period's constants, the estimator,
 the current loop, the sample held for the braking loop, the indices of its random blocks); `IN` a SYNC's inputs
 (angle, velocity, whether the load read succeeded, target torque, whether the output step runs); `OUT` its
-outputs (status, position and velocity actual as integral floats, torque on the load, torque actual, whether
+outputs (status, position and velocity actual as integral floats in int32 (wrapped, clamped), torque on the load, torque actual, whether
 clipped). Random numbers come from blocks of BLOCK values drawn ahead (rows of the `noise`, `jitter` and
 `jitter_exp` arrays; the drawing stays in Python): the kernels return how many blocks they used up, which the
 caller refills before the next call. Integers are exact in a float64 below 2^53 and rounding is `np.rint`
@@ -67,6 +67,7 @@ OK, FAILED = 0.0, 1.0
 
 _A2 = "float64[:, ::1]"
 _HALF_PI = 1.5707963267948966
+_INT32_MIN, _INT32_MAX, _TWO_32 = -2147483648.0, 2147483647.0, 4294967296.0
 
 
 @kernel()
@@ -229,6 +230,14 @@ def _sample_one(s, angle, velocity, read_ok, now, noise, jitter, jitter_exp, out
         s[HELD_VELOCITY] = velocity
         s[HELD_T] = now
     out[OUT_STATUS] = OK
+    # int32 as `drives.axis.ServoAxis.store_actuals` takes them: position wrapping around (its residue mod 2^32 in
+    # [-2^31, 2^31): exact for integral floats, a floating remainder is exact), velocity clamped
+    if not _INT32_MIN <= position <= _INT32_MAX:
+        position = position % _TWO_32
+        if position > _INT32_MAX:
+            position -= _TWO_32
+    if not _INT32_MIN <= speed <= _INT32_MAX:
+        speed = _INT32_MAX if speed > 0.0 else _INT32_MIN
     out[OUT_POSITION] = position
     out[OUT_SPEED] = speed
     return used

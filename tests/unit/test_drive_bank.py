@@ -170,6 +170,25 @@ def test_the_loop_profile_kernel_is_the_oracles() -> None:
         assert K.loop_profile(delay, period, tau) == oracle.current_loop_profile(delay, period, tau)
 
 
+def test_the_sample_kernel_wraps_position_and_clamps_velocity_as_store_actuals() -> None:
+    """Position actual and velocity actual out of int32 range: the kernel's int32 values are those of
+    ServoAxis.store_actuals on the exact counts."""
+    from drives.axis import ServoAxis
+
+    params = DriveParameters(encoder_noise_counts=0.0, encoder_cyclic_error_counts=0.0, sync_jitter_s=0.0)
+    axis, load, clock = _axis(EffectsServoAxis, params, 1)
+    want, _, _ = _axis(EffectsServoAxis, params, 1)
+    axis.set_cycle_period(PERIOD_S)
+    cpr = axis.counts_per_rad
+    for k, angle in enumerate((2**31 / cpr, -(2**31 + 1) / cpr, 7e5, -3e9, 1e300, -1e300, 2**40 / cpr, -2**33 / cpr)):
+        clock.now_s = k * PERIOD_S
+        load.angle, load.velocity = angle, angle
+        assert axis.sample()
+        counts = int(np.rint(angle * cpr))
+        ServoAxis.store_actuals(want, counts, counts)
+        assert (axis.position_actual, axis.velocity_actual) == (want.position_actual, want.velocity_actual), angle
+
+
 class OracleMotor(ScriptLoad):
     """The oracle's side of a linked load: read from the state arrays and a torque stored into the torque array, in
     Python (tests/oracles/drive_axis.py); an invalid torque recorded as the plant's own path would get it."""
