@@ -84,7 +84,7 @@ class SyncBank:
     error, what)` (its step ends there, as on the per-node path). Called only while every drive's `send` is its
     own (the emulator checks). Building a bank moves the axes' state into its arrays."""
 
-    __slots__ = ("plan", "_bank", "_flat", "_source", "_torques", "_plain", "_follows")
+    __slots__ = ("plan", "_bank", "_flat", "_source", "_torques", "_watch", "_steps", "_held", "_plain", "_follows")
 
     def __init__(self, targets: Sequence[tuple[Handler, EmulatedDrive]]) -> None:
         n = len(targets)
@@ -96,6 +96,11 @@ class SyncBank:
         self.plan: tuple[Member, ...] = tuple(
             (handler, d, d.send, d.sync, d.pdo, linked[i], d.axis, d.axis.follow_target_sync, i * w + K.B_IN,
              i * w + K.B_OUT) for i, (handler, d) in enumerate(targets))
+        # what each loop of `run` takes of a member (fewer items to unpack per drive)
+        self._watch = tuple((d, sync, pdo, linked, axis, j) for _, d, _, sync, pdo, linked, axis, _, j, _ in self.plan)
+        self._steps = tuple((handler, d, own_send, pdo, axis, follow, j, k)
+                            for handler, d, own_send, _, pdo, _, axis, follow, j, k in self.plan)
+        self._held: list[Any] = [None] * n  # the `rows` each axis was given (`_hold`)
         self._plain = [False] * n
         self._follows: list[tuple[Any, Any, int]] = []  # (drive, axis, outputs offset) of this SYNC's CST steps
         self._hold()
@@ -149,7 +154,8 @@ class SyncBank:
         """Every axis's state into its row of the bank's arrays (at the start, and again if another bank of the
         same drives took them since: the emulator builds one per route table)."""
         for i, m in enumerate(self.plan):
-            m[6].move_rows(bank_rows(self._bank, i))
+            rows = self._held[i] = bank_rows(self._bank, i)
+            m[6].move_rows(rows)
 
     def run(self, data: FrameData, now_s: float, batch: list[can.Message], marks: list[tuple[Any, int]],
             failed: Failed, what: str) -> None:
@@ -159,8 +165,9 @@ class SyncBank:
         bank = self._bank
         flat = self._flat
         plan = self.plan
-        for m in plan:
-            if m[6].rows[0].base is not bank:
+        held = self._held
+        for i, m in enumerate(plan):
+            if m[6].rows is not held[i]:
                 self._hold()
                 break
         n = len(data)
@@ -168,7 +175,7 @@ class SyncBank:
         # the SYNC watch and the load of every plain drive (a drive that is not plain is sampled by its own path;
         # a linked load is read by the kernel): (SyncConsumer.on_sync of an operational node whose SYNC is well
         # formed and watched)
-        for i, (_, d, _, sync, pdo, linked, axis, _, j, _) in enumerate(plan):
+        for i, (d, sync, pdo, linked, axis, j) in enumerate(self._watch):
             if not (d.nmt_state is _OPERATIONAL and n == sync.length and not sync.length_error and not sync.lost
                     and pdo.every_sync is not None and not pdo.latched):
                 plain[i] = False
@@ -192,7 +199,7 @@ class SyncBank:
                 m[6].refill_blocks()
         collect = batch.append
         follows = self._follows
-        for i, (handler, d, own_send, _, pdo, _, axis, follow, j, k) in enumerate(plan):
+        for i, (handler, d, own_send, pdo, axis, follow, j, k) in enumerate(self._steps):
             d.send = collect  # (what the node sends besides its TPDOs in this step - an EMCY - joins the batch)
             try:
                 if not plain[i]:
