@@ -8,11 +8,14 @@ the test oracle in tests/oracles/drive_axis.py.
 Layouts: `ST` the state of an axis (float64, ST_SIZE: its constants, the period's constants, the estimator,
 the current loop, the sample held for the braking loop, the indices of its random blocks); `IN` a SYNC's inputs
 (angle, velocity, whether the load read succeeded, target torque, whether the output step runs); `OUT` its
-outputs (status, position and velocity actual as integral floats in int32 (wrapped, clamped), torque on the load, torque actual, whether
-clipped). Random numbers come from blocks of BLOCK values drawn ahead (rows of the `noise`, `jitter` and
-`jitter_exp` arrays; the drawing stays in Python): the kernels return how many blocks they used up, which the
-caller refills before the next call. Integers are exact in a float64 below 2^53 and rounding is `np.rint`
-(half to even, as Python's `round`).
+outputs (status, position and velocity actual as integral floats in int32 range (wrapped, clamped), torque on the
+load, torque actual, whether clipped, whether the torque was stored). Random numbers come from blocks of BLOCK
+values drawn ahead (rows of the `noise`, `jitter` and `jitter_exp` arrays; the drawing stays in Python): the
+kernels return how many blocks they used up, which the caller refills before the next call. A bank of axes
+(`drives.bank`) holds all of one axis in one row of one array (`B_` layout: ST, IN, OUT, the link to its load's
+arrays, the three blocks), so that its kernels (`sample_bank`, `follow_bank`) take one array, not six; the axis's
+own arrays are views of that row. Integers are exact in a float64 below 2^53 and rounding is `np.rint` (half to
+even, as Python's `round`).
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ only): the switch of the equivalence tests. The bank is used only where the emul
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import can
@@ -69,6 +69,20 @@ _NO_STATE = np.zeros(0)
 Failed = Callable[[Any, Exception, str], None]
 
 
+class _Marks:
+    """(drive, len(batch) after its step) of the last SYNC, for a failed batch (`emulator.send_batch`), read from
+    the bank's list of ends only then."""
+
+    __slots__ = ("_drives", "_ends")
+
+    def __init__(self, drives: tuple[Any, ...], ends: list[int]) -> None:
+        self._drives = drives
+        self._ends = ends
+
+    def __iter__(self) -> Iterator[tuple[Any, int]]:
+        return zip(self._drives, self._ends, strict=True)
+
+
 def bankable(targets: Sequence[tuple[Handler, Any]]) -> bool:
     """Whether the SYNC of these nodes can be banked: every one an `EmulatedDrive` with a bench axis and
     `sync_bank` on."""
@@ -79,12 +93,13 @@ def bankable(targets: Sequence[tuple[Handler, Any]]) -> bool:
 class SyncBank:
     """The SYNC of the `EmulatedDrive`s of one bus (`bankable` targets, in bus order).
 
-    `run(data, now_s, batch, marks, failed, what)`: one SYNC, the frames appended to `batch` with `marks`
-    ((node, len(batch) after it), for a failed batch), a drive's exception reported through `failed(node,
+    `run(data, now_s, batch, failed, what)`: one SYNC, the frames appended to `batch` with `marks` (iterated: (node,
+    len(batch) after it), for a failed batch), a drive's exception reported through `failed(node,
     error, what)` (its step ends there, as on the per-node path). Called only while every drive's `send` is its
     own (the emulator checks). Building a bank moves the axes' state into its arrays."""
 
-    __slots__ = ("plan", "_bank", "_flat", "_source", "_torques", "_watch", "_steps", "_held", "_plain", "_follows")
+    __slots__ = ("plan", "_bank", "_flat", "_source", "_torques", "_watch", "_steps", "_held", "_plain", "_follows",
+                 "_ends", "marks")
 
     def __init__(self, targets: Sequence[tuple[Handler, EmulatedDrive]]) -> None:
         n = len(targets)
@@ -102,6 +117,8 @@ class SyncBank:
                             for handler, d, own_send, _, pdo, _, axis, follow, j, k in self.plan)
         self._held: list[Any] = [None] * n  # the `rows` each axis was given (`_hold`)
         self._plain = [False] * n
+        self._ends = [0] * n  # len(batch) after each drive's step at the last SYNC
+        self.marks = _Marks(tuple(m[1] for m in self.plan), self._ends)
         self._follows: list[tuple[Any, Any, int]] = []  # (drive, axis, outputs offset) of this SYNC's CST steps
         self._hold()
 
@@ -126,13 +143,14 @@ class SyncBank:
         return True
 
     def handler(self, per_node: Handler, starts_cycle: Callable[[FrameData, float], bool],
-                send_batch: Callable[[list[can.Message], list[tuple[Any, int]]], None], failed: Failed,
+                send_batch: Callable[[list[can.Message], Iterable[tuple[Any, int]]], None], failed: Failed,
                 what: str) -> Handler:
         """The bus's SYNC handler (the emulator's fan-out): `run` while every drive's `send` is its own, else
         `per_node` (the emulator's batched per-node fan-out) for that SYNC. `starts_cycle(data, now_s)` counts a
         SYNC (False: one of a length no node takes, which its nodes had), `send_batch(batch, marks)` sends the
         frames of the bus."""
         run = self.run
+        marks = self.marks
         sends = tuple((m[1], m[2]) for m in self.plan)  # (drive, its own send)
 
         def fan_out_bank(data: FrameData, now_s: float) -> None:
@@ -143,8 +161,7 @@ class SyncBank:
             if not starts_cycle(data, now_s):
                 return
             batch: list[can.Message] = []
-            marks: list[tuple[Any, int]] = []
-            run(data, now_s, batch, marks, failed, what)
+            run(data, now_s, batch, failed, what)
             if batch:
                 send_batch(batch, marks)
 
@@ -157,8 +174,7 @@ class SyncBank:
             rows = self._held[i] = bank_rows(self._bank, i)
             m[6].move_rows(rows)
 
-    def run(self, data: FrameData, now_s: float, batch: list[can.Message], marks: list[tuple[Any, int]],
-            failed: Failed, what: str) -> None:
+    def run(self, data: FrameData, now_s: float, batch: list[can.Message], failed: Failed, what: str) -> None:
         """The samples of the bus in one kernel call, the drives' SYNC steps, the CST output steps in one kernel
         call. (The kernels' inputs and outputs are written and read through a flat memoryview of the bank's
         array: a Python float in and out, without a numpy scalar.)"""
@@ -198,6 +214,7 @@ class SyncBank:
             for m in plan:
                 m[6].refill_blocks()
         collect = batch.append
+        ends = self._ends
         follows = self._follows
         for i, (handler, d, own_send, pdo, axis, follow, j, k) in enumerate(self._steps):
             d.send = collect  # (what the node sends besides its TPDOs in this step - an EMCY - joins the batch)
@@ -218,7 +235,7 @@ class SyncBank:
                 failed(d, err, what)
             finally:
                 d.send = own_send
-            marks.append((d, len(batch)))
+            ends[i] = len(batch)
         if not follows:
             return
         K.follow_bank(bank, self._torques)  # (IN_FOLLOW cleared)

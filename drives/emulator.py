@@ -20,7 +20,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -143,7 +143,7 @@ class _Lane:
 
 
 def send_batch(send_many: Callable[[list[can.Message]], None], send: Callable[[can.Message], None],
-               batch: list[can.Message], marks: list[tuple[Node, int]],
+               batch: list[can.Message], marks: Iterable[tuple[Node, int]],
                failed: Callable[[Node, Exception, str], None]) -> None:
     """One call for the batch; if it fails, each frame on its own, counted as the drive that sent it counts a
     failed send (CAN, OS and value errors; anything else is a handler error, reported through `failed`)."""
