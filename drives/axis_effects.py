@@ -187,12 +187,13 @@ def new_io(n: int) -> tuple[array, array, np.ndarray, np.ndarray]:
     return ins, outs, np.frombuffer(ins).reshape(n, K.IN_SIZE), np.frombuffer(outs).reshape(n, K.OUT_SIZE)
 
 
-def new_bank(n: int) -> tuple[np.ndarray, memoryview]:
+def new_bank(n: int) -> tuple[np.ndarray, Any]:
     """The array of a bank of n axes (`drives.bank`: one row each, `axis_kernels.B_` layout, zeros) and a flat
     view of it, which the caller reads and writes by `row * BANK_SIZE + column` (a Python float each, no numpy
     scalar)."""
     bank = np.zeros((n, K.BANK_SIZE))
-    return bank, memoryview(bank).cast("B").cast("d")
+    flat = memoryview(bank).cast("B").cast("d")  # type: ignore[arg-type]  # (a numpy array is a buffer)
+    return bank, flat
 
 
 def bank_rows(bank: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

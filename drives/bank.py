@@ -6,10 +6,15 @@ A SYNC on a bus of N drives costs, on the per-node path, N SYNC consumers (`driv
 cyclic configuration, the same steps with the layers folded into a loop: the watch of its SYNC (counted,
 deadline moved on), the sample of its inputs, its TPDOs built straight into the bus's batch, the RPDO latched
 since the last SYNC applied, its outputs. The numeric state of the axes (`EffectsServoAxis`, the shipped
-default) is held in the rows of the bank's arrays (each axis's `rows` are views
-of them: the state is in one place, whichever path steps it) and the numerics of the bus are two kernel calls
-(`drives.axis_kernels.sample_rows` for every sample, `follow_rows` for every cyclic synchronous torque step)
-around a Python loop over the drives (the SYNC watch, the TPDOs, the RPDO, a drive's other outputs). Per
+default) is held in the bank's array, one row per axis with its inputs and outputs (each axis's `rows` are views
+of it: the state is in one place, whichever path steps it), and the numerics of the bus are two kernel calls that
+take that one array (`drives.axis_kernels.sample_bank` for every sample, `follow_bank` for every cyclic
+synchronous torque step) around a Python loop over the drives (the SYNC watch, the TPDOs, the RPDO, a drive's
+other outputs). A drive whose load is a plant's motor (`plant.core.MotorAxis.bank_link`; the first such load's
+plant) is linked: the sample kernel reads its angle and velocity from the plant's state arrays and the output
+kernel stores its torque in the plant's torque array, as the load's `read` and `apply_torque` do (a torque the
+plant would refuse still goes through `apply_torque`, which makes it the plant's fault); any other load is called
+by the loop. Per
 drive the order of the per-node path holds (sample, TPDOs, RPDO, outputs); between drives it does not need to:
 a drive's load is read at the SYNC and stepped only when the cycle completes, and nothing of one drive is read
 by another. The bank keeps no state but those arrays: counters, SYNC watch and process values stay in the

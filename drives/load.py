@@ -17,6 +17,8 @@ class AxisLoad(Protocol):
     the brake holds the motor; released: it turns freely). A load without that method has no brake; the drive
     looks for it once, with getattr, when it is constructed, and calls it only when its brake output changes
     (and once at power-on). Not a protocol member, so that a load without a brake still is an AxisLoad.
+    Optional too: `bank_link()`, the arrays a bank of drives (`drives.bank`) may read and write instead of calling
+    `read` and `apply_torque` (`plant.core.MotorAxis.bank_link` says what it returns).
     """
 
     def read(self) -> tuple[float, float]:
