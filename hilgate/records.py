@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import os
 import queue
@@ -244,70 +245,126 @@ CAN_ERR_BUSERROR = 0x0000_0080
 
 _STAMP = "({:017.6f})".format  # candump's (%010lu.%06lu)
 
+# The frame log writes when the text it holds may reach this many bytes (an upper bound: stamps of 19 characters,
+# every line prefix as long as the longest): a run killed with SIGKILL loses at most that much of the log's end,
+# as a 64 KiB write buffer would.
+FRAME_LOG_WRITE_BYTES = 1 << 16
+
 
 class FrameLog:
     """candump-format log of every frame seen on a set of in-process channels (an extra bus endpoint each).
 
-    Per frame, a drain reads the attributes its line depends on, looks up the cached line prefix of its kind
-    (channel, id, flags) and writes its data's hex digits; the time stamp, the costliest part of a line, is
-    formatted once per drain when every frame of it has the same one (a lockstep cycle's), else once per frame;
-    the drain's lines are written with one join and one write."""
+    A drain (between cycles) takes every frame off the buses and keeps of each only what its line needs, as
+    plain numbers: its kind (the cached text of its line between the time stamp and the data: channel, id,
+    flags; a remote frame's whole text), its time stamp, and its data bytes (one bytes object per drain, so a
+    message is not held after the drain that took it). A frame of a kind seen before on its channel costs a
+    dict look-up by id and a check of its flags. When the text held may reach FRAME_LOG_WRITE_BYTES (and in
+    `flush`, `close`), the held frames are written: each distinct time stamp formatted once, then every line,
+    data as upper-case hex, and the time order of each drain, in one compiled call
+    (hilgate.framelog_kernels.render), and one unbuffered write. The lines are those candump writes, in the
+    order of the module docstring. `frames` counts the frames taken, `frames_written` those in the file."""
 
     def __init__(self, path: str | Path, buses: dict[str, Any]) -> None:
-        self._fh = Path(path).open("w", buffering=1 << 16)  # noqa: SIM115 - closed by close()
+        from hilgate import compiled, framelog_kernels  # numba: only when a run logs its frames
+
+        compiled.compile_all(("hilgate.framelog_kernels",))
+        self._render = framelog_kernels.render
+        self._render_python = framelog_kernels.render_python
+        self._stamp_max = framelog_kernels.STAMP_MAX  # bytes of a stamp text at most, as the kernel writes it
+        self._fh: IO[bytes] | None = Path(path).open("wb", buffering=0)  # noqa: SIM115 - closed by close()
+        # the channel names are encoded as a text file opened with the defaults would encode them
+        self._encoding = io.TextIOWrapper(io.BytesIO()).encoding
         self._buses = buses  # the channel name written in the log -> a LoopbackBus endpoint that only listens
         self.frames = 0
-        # per channel: its name, the bus's receive_all, the prefixes of its data frames by (id, flags)
-        self._plan: list[tuple[str, Callable[[], list[Any]], dict[tuple[Any, ...], str]]] = [
-            (channel, batch_io(bus).receive_all, {}) for channel, bus in buses.items()]
+        self.frames_written = 0
+        # per channel: its name, what takes its frames, the kind of its plain data frames by id (the flags is_fd
+        # and bitrate_switch that kind was made for, the kind) and of its other frames by their attributes
+        self._plan: list[tuple[str, Callable[[], list[Any]], dict[Any, tuple[Any, Any, int]],
+                               dict[tuple[Any, ...], int]]] = [
+            (channel, _taker(bus), {}, {}) for channel, bus in buses.items()]
+        self._kind_of_text: dict[str, int] = {}
+        self._kind_texts: list[str] = []
+        self._kind_arrays: tuple[np.ndarray, np.ndarray] | None = None
+        self._line_bound = 0  # bytes of a line without its data digits at most
+        # held frames: per frame its kind, time stamp and data length; per drain its data bytes, its end (frames
+        # held) and whether it spans several channels (then sorted by time)
+        self._kinds: list[int] = []
+        self._stamps: list[float] = []
+        self._lengths: list[int] = []
+        self._chunks: list[bytes] = []
+        self._ends: list[int] = []
+        self._by_time: list[bool] = []
+        self._held_bytes = 0  # an upper bound of the held frames' text
+        self._out = np.empty(0, dtype=np.uint8)
+        self._order = np.empty(0, dtype=np.int64)
 
     def drain(self) -> None:
-        """Write every frame received since the last call (outside the timed compute), in time order across
-        the channels as `candump -L any` logs them (frames of one instant stay in channel order)."""
-        stamps: list[float] = []
-        lines: list[str] = []  # each frame's line after its time stamp, without the newline
-        add = lines.append
+        """Take every frame received since the last call (outside the timed compute); written when the text held
+        may reach FRAME_LOG_WRITE_BYTES."""
+        kinds = self._kinds
+        add_kind = kinds.append
+        add_stamp = self._stamps.append
+        datas: list[Any] = []
+        add_data = datas.append
+        held = len(kinds)
         channels = 0
-        for channel, receive_all, prefixes in self._plan:
-            msgs = receive_all()
-            if not msgs:
-                continue
-            channels += 1
-            get = prefixes.get
-            for msg in msgs:
-                prefix = get((msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator,
-                              msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame))
-                if prefix is None:  # a kind of frame not seen yet on this channel, or a remote frame
-                    add(self._new_line(channel, prefixes, msg))
-                else:
-                    add(prefix + msg.data.hex().upper())
-            stamps += [msg.timestamp for msg in msgs]
-        n = len(lines)
+        try:
+            for channel, take, plain, other in self._plan:
+                msgs = take()
+                if not msgs:
+                    continue
+                channels += 1
+                get = plain.get
+                for msg in msgs:
+                    known = get(msg.arbitration_id)
+                    if (known is not None and known[0] is msg.is_fd and known[1] is msg.bitrate_switch
+                            and not (msg.error_state_indicator or msg.is_extended_id or msg.is_error_frame
+                                     or msg.is_remote_frame)):
+                        add_kind(known[2])
+                        add_data(msg.data)
+                    else:  # a kind not seen yet on this channel, another kind with this id, or not a plain frame
+                        add_kind(self._kind(channel, plain, other, msg))
+                        add_data(b"" if msg.is_remote_frame else msg.data)
+                    add_stamp(msg.timestamp)
+            chunk = b"".join(datas)
+        except BaseException:  # a frame that cannot be logged: this drain's frames are dropped, as before
+            del kinds[held:], self._stamps[held:]
+            raise
+        n = len(kinds) - held
         if not n:
             return
+        self._lengths += map(len, datas)
+        self._chunks.append(chunk)
+        self._ends.append(len(kinds))
+        self._by_time.append(channels > 1)
         self.frames += n
-        first = stamps[0]
-        # one instant (equal, and not zero: 0.0 and -0.0 are equal but written apart): one time stamp text, and
-        # no reordering
-        if first and stamps.count(first) == n:
-            stamp = _STAMP(first)
-            self._fh.write(stamp + ("\n" + stamp).join(lines) + "\n")
-            return
-        text = [_STAMP(t) + line for t, line in zip(stamps, lines, strict=True)]
-        if channels > 1:  # a stable sort by time, as sorting (time, line) pairs by time would make it
-            text = [text[i] for i in sorted(range(n), key=stamps.__getitem__)]
-        self._fh.write("\n".join(text) + "\n")
+        self._held_bytes += n * self._line_bound + 2 * len(chunk)
+        if self._held_bytes >= FRAME_LOG_WRITE_BYTES:
+            self.flush()
 
-    def _new_line(self, channel: str, prefixes: dict[tuple[Any, ...], str], msg: Any) -> str:
-        """The line of a frame whose prefix is not cached (after its time stamp): the prefix is cached for a data
-        frame; a remote frame's body is 'R', then its DLC when it is not zero (as candump writes it)."""
+    def _kind(self, channel: str, plain: dict[Any, tuple[Any, Any, int]], other: dict[tuple[Any, ...], int],
+              msg: Any) -> int:
+        """The kind of a frame that is not a known plain data frame of its channel (cached for a data frame)."""
         key = (msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator, msg.is_extended_id,
                msg.is_error_frame)
-        prefix = self._prefix(channel, *key)
-        if msg.is_remote_frame:
-            return prefix + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R")
-        prefixes[(*key, False)] = prefix
-        return prefix + msg.data.hex().upper()
+        if msg.is_remote_frame:  # the text holds the DLC: never cached by attributes
+            return self._kind_id(self._prefix(channel, *key) + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"))
+        kind = other.get(key)
+        if kind is None:
+            kind = other[key] = self._kind_id(self._prefix(channel, *key))
+        if not (msg.error_state_indicator or msg.is_extended_id or msg.is_error_frame):
+            plain[msg.arbitration_id] = (msg.is_fd, msg.bitrate_switch, kind)
+        return kind
+
+    def _kind_id(self, text: str) -> int:
+        kind = self._kind_of_text.get(text)
+        if kind is None:
+            size = len(text.encode(self._encoding))  # raises here for a channel name the encoding cannot write
+            kind = self._kind_of_text[text] = len(self._kind_texts)
+            self._kind_texts.append(text)
+            self._kind_arrays = None
+            self._line_bound = max(self._line_bound, self._stamp_max + size + 1)
+        return kind
 
     @staticmethod
     def _prefix(channel: str, can_id: int, fd: bool, brs: bool, esi: bool, extended: bool, error: bool) -> str:
@@ -321,11 +378,62 @@ class FrameLog:
             return f" {channel} {ident}##{(1 if brs else 0) | (2 if esi else 0):X}"
         return f" {channel} {ident}#"
 
+    def flush(self) -> None:
+        """Write every frame taken so far (one write)."""
+        n = len(self._kinds)
+        fh = self._fh
+        if not n or fh is None:
+            return
+        stamps = np.array(self._stamps, dtype=np.float64)
+        data = b"".join(self._chunks)
+        if self._kind_arrays is None:
+            encoded = [t.encode(self._encoding) for t in self._kind_texts]
+            kind_off = np.zeros(len(encoded) + 1, dtype=np.int64)
+            np.cumsum([len(t) for t in encoded], out=kind_off[1:])
+            self._kind_arrays = (np.frombuffer(b"".join(encoded), dtype=np.uint8), kind_off)
+        kind_text, kind_off = self._kind_arrays
+        bound = n * self._line_bound + 2 * len(data)
+        if self._out.size < bound:
+            self._out = np.empty(max(bound, 2 * self._out.size), dtype=np.uint8)
+        if self._order.size < n:
+            self._order = np.empty(max(n, 2 * self._order.size), dtype=np.int64)
+        size = self._render(self._out, np.array(self._kinds, dtype=np.int64), np.array(self._lengths, dtype=np.int64),
+                            np.frombuffer(data, dtype=np.uint8), stamps, kind_text, kind_off,
+                            np.array(self._ends, dtype=np.int64), np.array(self._by_time, dtype=np.uint8),
+                            self._order)
+        if size >= 0:
+            text: Any = self._out.data[:size]
+        else:  # a time stamp of 68 years or more, inf or NaN: written by Python, as it always was
+            text = self._render_python(self._kinds, self._lengths, data, self._stamps,
+                                       [_STAMP(t) for t in self._stamps], self._kind_texts, self._ends,
+                                       self._by_time).encode(self._encoding)
+        self._kinds.clear()
+        self._stamps.clear()
+        self._lengths.clear()
+        self._chunks.clear()
+        self._ends.clear()
+        self._by_time.clear()
+        self._held_bytes = 0
+        while text:
+            written = fh.write(text)
+            text = text[written:] if written else text
+        self.frames_written += n
+
     def close(self) -> None:
         self.drain()
-        self._fh.close()
+        self.flush()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
         for bus in self._buses.values():
             bus.shutdown()
+
+
+def _taker(bus: Any) -> Callable[[], list[Any]]:
+    """What takes every frame waiting on `bus` now, oldest first: a LoopbackListener's `take_all` (two calls
+    whatever the number of frames), else the batch `receive_all` (frames sent meanwhile stay, on every bus)."""
+    take = getattr(bus, "take_all", None)
+    return take if take is not None else batch_io(bus).receive_all  # type: ignore[no-any-return]
 
 
 # -- one run per output directory ------------------------------------------------------------------------------

@@ -234,6 +234,47 @@ class LoopbackBus(BatchBus):
         return [pop() for _ in range(n)]
 
 
+class LoopbackListener(LoopbackBus):
+    """A listen-only in-process endpoint whose frames are kept in a list and taken all at once (`take_all`: two
+    C calls, whatever the number of frames), for a consumer that reads every frame in bulk (the frame log).
+    It sends nothing (`send` raises); `recv` never waits (the oldest frame or None); `receive_all` is
+    `take_all`; there is no `rx_queue`. Senders deliver to it as to any endpoint (`list.append`/`extend`)."""
+
+    def __init__(self, channel: str = "loopback0", *, fd: bool = True, **kwargs: Any) -> None:
+        super().__init__(channel, fd=fd, **kwargs)
+        with _HUBS_LOCK:  # before any sender caches this endpoint's queue methods: they are the list's
+            self._queue = []  # type: ignore[assignment]
+            self._hub.version += 1
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError(f"{self.channel_info}: a listener endpoint does not send")
+
+    def send_many(self, msgs: Sequence[can.Message]) -> None:
+        raise can.CanOperationError(f"{self.channel_info}: a listener endpoint does not send")
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        q: list[can.Message] = self._queue  # type: ignore[assignment]
+        return q.pop(0) if q else None
+
+    def take_all(self) -> list[can.Message]:
+        """Every frame received and not taken yet, oldest first ([] when none); frames sent by another thread
+        meanwhile stay for the next call."""
+        q: list[can.Message] = self._queue  # type: ignore[assignment]
+        msgs = q[:]
+        del q[:len(msgs)]
+        return msgs
+
+    def receive_all(self) -> list[can.Message]:
+        return self.take_all()
+
+    @property
+    def rx_queue(self) -> Any:  # a list, not a deque: no consumer may pop it from the left
+        return None
+
+    def drain_messages(self) -> Iterator[can.Message]:
+        yield from self.take_all()
+
+
 class BufferedBus(BatchBus):
     """A python-can bus around another one: reads ahead into a deque and tracks which of a set of ids
     arrived since the last marker frame it sent (on a CANopen bus: which TPDOs since the last SYNC; the
@@ -428,5 +469,5 @@ def open_bus(interface: str, channel: str, *, fd: bool, bitrate: int, data_bitra
         raise TransportError(f"cannot open CAN bus interface={interface!r} channel={channel!r}: {err}") from err
 
 
-__all__ = ["BatchBus", "BufferedBus", "Frame", "LoopbackBus", "batch_io", "drain", "frame_id", "loopback_hub",
-           "make_message", "open_bus", "wait_readable"]
+__all__ = ["BatchBus", "BufferedBus", "Frame", "LoopbackBus", "LoopbackListener", "batch_io", "drain", "frame_id",
+           "loopback_hub", "make_message", "open_bus", "wait_readable"]

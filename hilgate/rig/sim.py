@@ -33,7 +33,7 @@ from hilgate.rig.load import load_rig, machine_of
 from hilgate.rig.mujoco_log import MUJOCO_LOG_NAME, route_mujoco_warnings
 from hilgate.rig.summary import plain_counters, run_summary, write_summary
 from hilgate.signals import signal_handlers, signal_name
-from hilgate.transport import LoopbackBus
+from hilgate.transport import LoopbackBus, LoopbackListener
 
 _RUN_IDS = itertools.count(1)
 
@@ -142,13 +142,13 @@ class SimRig:
         run_id = next(_RUN_IDS)
         self.clock_now = [0.0]  # the simulated time stamped on every frame the gateway sends
         self.channels = {b.name: f"sim{run_id}-{b.name}" for b in rig.buses}
-        log_buses: dict[str, LoopbackBus] = {}
+        log_buses: dict[str, LoopbackListener] = {}
         self.emu_buses: dict[str, LoopbackBus] = {}
         self.gw_buses: dict[str, LoopbackBus] = {}
         try:
             self.emu_buses = {name: LoopbackBus(ch, fd=rig.bus(name).fd) for name, ch in self.channels.items()}
             self.gw_buses = self._gateway_buses()
-            log_buses = ({name: LoopbackBus(ch) for name, ch in self.channels.items()}  # logged as the bus name
+            log_buses = ({name: LoopbackListener(ch) for name, ch in self.channels.items()}  # as the bus name
                          if rig.record.frame_log else {})
             self.frame_log: FrameLog | None = FrameLog(out / "frames.log", log_buses) if log_buses else None
             # the gateway first: its motion task samples and checks the trajectory before any plant exists

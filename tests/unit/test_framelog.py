@@ -1,17 +1,25 @@
-"""The candump frame log: format read back by python-can's own log reader."""
+"""The candump frame log: format read back by python-can's own log reader, and the batched, compiled log against
+the former one (tests/oracles/frame_log.py)."""
 
 from __future__ import annotations
 
+import itertools
 import random
 import re
 from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from hilgate import records
+from hilgate.framelog_kernels import STAMP_LIMIT, render
 from hilgate.records import FrameLog
-from hilgate.transport import LoopbackBus, make_message
+from hilgate.transport import LoopbackBus, LoopbackListener, make_message
+from tests.oracles.frame_log import FrameLog as OracleFrameLog
 
 
 def test_candump_log_round_trips_through_python_can(tmp_path: Path) -> None:
@@ -177,3 +185,155 @@ def test_log_matches_candump_line_by_line_in_time_order(tmp_path: Path, seed: in
     assert log.frames == len(expected)
     assert all(CANDUMP_LINE.match(line) for line in written if not line.startswith("(-"))
     assert len(list(can.LogReader(str(tmp_path / "frames.log")))) == len(expected)
+
+
+# -- the batched, compiled log against the former one (tests/oracles/frame_log.py) --------------------------------
+_IDS = (0x000, 0x080, 0x181, 0x201, 0x581, 0x601, 0x701, 0x7FF)
+_STAMPS = st.one_of(
+    st.sampled_from([0.0, -0.0, 5e-7, 0.0078125, 0.0234375, 1.0000005, 123456.0000005, -1.25, 2.0**31 - 1e-7,
+                     2.0**31, -(2.0**31), 1e12, float("inf"), float("-inf"), float("nan")]),
+    st.floats(-1e6, 1e6, allow_nan=False), st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(0, 2**40).map(lambda k: k / 2**20))  # binary fractions: ties at the sixth decimal
+
+
+@st.composite
+def _frames(draw: st.DrawFn) -> can.Message:
+    """A frame of any kind: plain (the hot path's), extended, CAN FD with its flags (as bools or as ints), remote
+    with any DLC, error, empty or not."""
+    kind = draw(st.sampled_from(["plain", "plain", "plain", "extended", "fd", "remote", "error"]))
+    flag = st.sampled_from([False, True, 0, 1])
+    if kind == "plain":
+        fd = draw(st.booleans())
+        return make_message(draw(st.sampled_from(_IDS)), draw(st.binary(max_size=64 if fd else 8)), fd=fd,
+                            bitrate_switch=draw(st.booleans()))
+    ext = kind == "extended" or draw(st.booleans())
+    can_id = draw(st.integers(0, (1 << 29) - 1) if ext else st.sampled_from(_IDS))
+    msg = can.Message(arbitration_id=can_id, is_extended_id=ext, data=draw(st.binary(max_size=64)),
+                      check=False)
+    flags: Any = msg  # the flags as bools or as ints: a frame's attributes are whatever its maker set
+    flags.is_fd = draw(flag) if kind in ("fd", "error") else False
+    flags.bitrate_switch = draw(flag)
+    flags.error_state_indicator = draw(flag)
+    if kind == "remote":
+        msg.is_remote_frame = True
+        msg.dlc = draw(st.integers(0, 15))
+    msg.is_error_frame = kind == "error"
+    return msg
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                 HealthCheck.too_slow])
+@given(drains=st.lists(st.lists(st.tuples(st.integers(0, 2), _frames(), _STAMPS, st.booleans()), max_size=30),
+                       min_size=1, max_size=12),
+       write_bytes=st.sampled_from([1, 200, 5000, 1 << 16]))
+def test_log_is_byte_for_byte_the_former_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             drains: list[list[tuple[int, can.Message, float, bool]]],
+                                             write_bytes: int) -> None:
+    """Any frames in any drains (channels interleaved; one instant, several, 0.0 and -0.0, ties at the sixth
+    decimal, 68 years and more, inf and NaN; the drain's stamp repeated or not), written in one batch or many:
+    the file is the former log's, byte for byte, on a listener endpoint as on a plain one."""
+    monkeypatch.setattr(records, "FRAME_LOG_WRITE_BYTES", write_bytes)
+    out = tmp_path / f"run{next(_RUNS)}"
+    out.mkdir()
+    names = ["leg1", "b", "x-y"]
+    chans = {n: f"t-eq-{out.name}-{n}" for n in names}
+    txs = {n: LoopbackBus(chans[n]) for n in names}
+    new = FrameLog(out / "new.log", {n: LoopbackListener(chans[n]) for n in names})
+    logs: list[Any] = [OracleFrameLog(out / "old.log", {n: LoopbackBus(chans[n]) for n in names}), new,
+                       FrameLog(out / "new-plain.log", {n: LoopbackBus(chans[n]) for n in names})]
+    for drain in drains:
+        first = drain[0][2] if drain else 0.0
+        for ch, msg, stamp, same in drain:
+            t = first if same else stamp
+            txs[names[ch]].set_clock(lambda t=t: t)  # type: ignore[misc]
+            txs[names[ch]].send(msg)
+        for log in logs:
+            log.drain()
+    for log in logs:
+        log.close()
+    for tx in txs.values():
+        tx.shutdown()
+    old = (out / "old.log").read_bytes()
+    assert (out / "new.log").read_bytes() == old
+    assert (out / "new-plain.log").read_bytes() == old
+    assert new.frames == new.frames_written == sum(len(d) for d in drains)
+
+
+_RUNS = itertools.count()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(_STAMPS.filter(lambda t: abs(t) < STAMP_LIMIT),
+                          st.floats(-STAMP_LIMIT, STAMP_LIMIT, exclude_max=True, exclude_min=True)),
+                min_size=1, max_size=40))
+def test_the_kernel_writes_stamps_as_python_formats_them(stamps: list[float]) -> None:
+    """Below STAMP_LIMIT the kernel formats every time stamp itself, rounded as `%.6f` rounds it (to nearest, ties
+    to even, from the double's exact value), the sign of -0.0 kept; stamps repeated or not."""
+    n = len(stamps)
+    text = b" a 080#"
+    out = np.zeros(n * 40, dtype=np.uint8)
+    size = render(out, np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.frombuffer(b"", dtype=np.uint8),
+                  np.array(stamps, dtype=np.float64), np.frombuffer(text, dtype=np.uint8),
+                  np.array([0, len(text)], dtype=np.int64), np.array([n], dtype=np.int64),
+                  np.zeros(1, dtype=np.uint8), np.zeros(n, dtype=np.int64))
+    assert bytes(out[:size]).decode().splitlines() == [f"({t:017.6f}) a 080#" for t in stamps]
+
+
+def test_the_kernel_leaves_stamps_it_cannot_write_to_python() -> None:
+    out = np.zeros(100, dtype=np.uint8)
+    for t in (STAMP_LIMIT, -STAMP_LIMIT, float("nan"), float("inf")):
+        size = render(out, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
+                      np.frombuffer(b"", dtype=np.uint8), np.array([t]), np.frombuffer(b"#", dtype=np.uint8),
+                      np.array([0, 1], dtype=np.int64), np.array([1], dtype=np.int64), np.zeros(1, dtype=np.uint8),
+                      np.zeros(1, dtype=np.int64))
+        assert size == -1 and not out.any()
+
+
+def test_a_killed_run_loses_no_more_than_the_write_threshold(tmp_path: Path) -> None:
+    """The log holds frames, not text, between writes: after every drain, what is not in the file yet is less
+    than FRAME_LOG_WRITE_BYTES of text (what a 64 KiB write buffer held), and the frames held are written
+    whole, in order."""
+    tx = LoopbackBus("t-kill")
+    log = FrameLog(tmp_path / "frames.log", {"leg1": LoopbackListener("t-kill")})
+    reference = OracleFrameLog(tmp_path / "ref.log", {"leg1": LoopbackBus("t-kill")})
+    now = [0.0]
+    tx.set_clock(lambda: now[0])
+    expected = 0
+    for k in range(3000):
+        now[0] = k * 0.0005
+        tx.send_many([make_message(0x181 + j, bytes(range(12)), fd=True, bitrate_switch=True) for j in range(3)])
+        log.drain()
+        reference.drain()
+        expected += 3
+        on_disk = (tmp_path / "frames.log").stat().st_size
+        assert 0 <= len_text(expected) - on_disk < records.FRAME_LOG_WRITE_BYTES
+    assert log.frames_written > 0
+    written = (tmp_path / "frames.log").read_bytes()
+    log.close()
+    reference.close()
+    tx.shutdown()
+    full = (tmp_path / "frames.log").read_bytes()
+    assert full.startswith(written) and written.endswith(b"\n") and full == (tmp_path / "ref.log").read_bytes()
+
+
+def len_text(frames: int) -> int:
+    """Bytes of `frames` lines of the kill test: `(0000000000.000000) leg1 181##1` and 24 digits, a newline."""
+    return frames * (19 + len(" leg1 181##1") + 24 + 1)
+
+
+def test_a_listener_endpoint_takes_every_frame_at_once_and_sends_nothing() -> None:
+    tx = LoopbackBus("t-listen")
+    rx = LoopbackListener("t-listen")
+    other = LoopbackBus("t-listen")
+    msgs = [make_message(0x181 + i, bytes([i])) for i in range(5)]
+    tx.send(msgs[0])
+    tx.send_many(msgs[1:])
+    assert rx.pending == 5 and rx.recv(0) is msgs[0] and rx.take_all() == msgs[1:] and rx.take_all() == []
+    assert rx.receive_all() == [] and rx.recv(0.01) is None and rx.rx_queue is None
+    with pytest.raises(can.CanOperationError, match="does not send"):
+        rx.send(msgs[0])
+    with pytest.raises(can.CanOperationError, match="does not send"):
+        rx.send_many(msgs)
+    assert other.receive_all() == msgs  # the other endpoints still get every frame
+    for bus in (tx, rx, other):
+        bus.shutdown()
