@@ -2,13 +2,14 @@
 
 A batch is what the frame log took off its buses over several drains, as flat arrays (no Python object per
 frame): per frame its kind (the index of its line's text after the time stamp and before the data digits:
-` channel ID#`, ` channel ID##F`, or a remote frame's whole ` channel ID#R4`), its data length and time stamp's
-index into a table of stamp texts; all data bytes one after the other; per drain its end and whether its frames
-are sorted by time (a drain over several channels, as `candump -L any` logs them: a stable sort, frames of one
-instant in channel order). `render` writes every line, `(stamp) channel ID#DATA\\n`, with the data bytes as
-upper-case hex digits, into an output buffer and returns the bytes written. `render_python` is the same in
-plain Python: the frame log's path for a batch whose time stamps include a NaN (Python's sort and numba's
-order a NaN apart), and what tests/unit/test_framelog.py checks the kernel against.
+` channel ID#`, ` channel ID##F`, or a remote frame's whole ` channel ID#R4`), its data length and its time stamp;
+all data bytes one after the other; per drain its end and whether its frames are sorted by time (a drain over
+several channels, as `candump -L any` logs them: a stable sort, frames of one instant in channel order).
+`render` writes every line, `(stamp) channel ID#DATA\\n`, into an output buffer and returns the bytes written:
+the stamp as Python's `({:017.6f})` writes it (rounded from the double's exact value, ties to even; formatted
+once for a run of lines with the same stamp), the data bytes as upper-case hex digits. Stamps of STAMP_LIMIT
+seconds or more in magnitude, inf and NaN are left to Python: `render` returns -1 and the frame log writes the
+batch with `render_python`, the same in plain Python (Python's sort orders a NaN as the log always did).
 """
 
 from __future__ import annotations
@@ -21,6 +22,10 @@ from numba import types as nt
 from hilgate.compiled import kernel
 
 _HEX = np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8).copy()
+# a byte's two hex digits as one little-endian uint16: the high digit first in memory
+_HEX2 = (_HEX[np.arange(256) >> 4].astype(np.uint16) | (_HEX[np.arange(256) & 15].astype(np.uint16) << 8))
+if not np.little_endian:  # pragma: no cover - every supported host is little-endian
+    _HEX2 = _HEX2.byteswap()
 
 STAMP_LIMIT = 2.0**31  # seconds: a time stamp of this magnitude or more (or NaN, inf) is written by Python
 STAMP_MAX = 20  # bytes of a stamp text below STAMP_LIMIT: "(-2147483648.000000)"
@@ -109,7 +114,6 @@ def render(out, kinds, lengths, data, stamps, kind_text, kind_off, drain_ends, d
     the first) to `drain_ends[d]`; when `drain_sorted[d]`, they are written in a stable sort by stamp, else as
     they came. `order` is scratch of one int64 a frame.
     """
-    hexd = _HEX
     n = kinds.size
     for i in range(n):
         if not abs(stamps[i]) < STAMP_LIMIT:
@@ -136,32 +140,31 @@ def render(out, kinds, lengths, data, stamps, kind_text, kind_off, drain_ends, d
     offs = np.empty(n + 1, dtype=np.int64)
     offs[0] = 0
     for i in range(n):
-        offs[i + 1] = offs[i] + lengths[i]
+        offs[i + 1] = offs[i] + 2 * lengths[i]
+    digits = _HEX2[data].view(np.uint8)  # every data byte's two hex digits, in order
     pos = 0
     last_bits = np.int64(0)
     last_start = -1
-    last_end = -1
+    last_size = 0
     bits = stamps.view(np.int64)
     for ii in range(n):
         i = order[ii]
         if last_start >= 0 and bits[i] == last_bits:  # the stamp of the line before (by bits: -0.0 apart)
-            for j in range(last_start, last_end):
-                out[pos] = out[j]
-                pos += 1
+            out[pos:pos + last_size] = out[last_start:last_start + last_size]
+            pos += last_size
         else:
             last_start = pos
             pos = put_stamp(out, pos, stamps[i])
-            last_end = pos
+            last_size = pos - last_start
             last_bits = bits[i]
-        k = kinds[i]
-        for j in range(kind_off[k], kind_off[k + 1]):
-            out[pos] = kind_text[j]
-            pos += 1
-        for j in range(offs[i], offs[i + 1]):
-            b = data[j]
-            out[pos] = hexd[b >> 4]
-            out[pos + 1] = hexd[b & 15]
-            pos += 2
+        a = kind_off[kinds[i]]
+        b = kind_off[kinds[i] + 1]
+        out[pos:pos + b - a] = kind_text[a:b]
+        pos += b - a
+        a = offs[i]
+        b = offs[i + 1]
+        out[pos:pos + b - a] = digits[a:b]
+        pos += b - a
         out[pos] = 10
         pos += 1
     return pos

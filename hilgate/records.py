@@ -11,7 +11,9 @@ A run record is two files in the output directory:
 The frame log is candump's log format (`(seconds.micro) channel id#data`, the seconds zero-padded to ten
 digits and the microseconds to six as `candump -L` writes them; `id##Fdata` for CAN FD with F the flags
 nibble, `id#R` for a remote frame, 8 hex digits for an extended id), readable by `can.LogReader` /
-`canplayer`; its channels are named after the rig's buses (`leg1`, ...).
+`canplayer`; its channels are named after the rig's buses (`leg1`, ...). The log holds the frames of several
+cycles and writes them when their text may reach FRAME_LOG_WRITE_BYTES (64 KiB), so a run killed with SIGKILL
+loses at most that much of the log's end, as a 64 KiB write buffer would.
 
 `claim_run_dir(out_dir)` takes an exclusive lock on an output directory for one run (a second run into the
 same directory is refused, naming the holder; the lock dies with its process). `EventLog` appends events to
@@ -20,8 +22,10 @@ same directory is refused, naming the holder; the lock dies with its process). `
 
 from __future__ import annotations
 
+import array
 import contextlib
 import fcntl
+import functools
 import io
 import json
 import os
@@ -259,9 +263,9 @@ class FrameLog:
     flags; a remote frame's whole text), its time stamp, and its data bytes (one bytes object per drain, so a
     message is not held after the drain that took it). A frame of a kind seen before on its channel costs a
     dict look-up by id and a check of its flags. When the text held may reach FRAME_LOG_WRITE_BYTES (and in
-    `flush`, `close`), the held frames are written: each distinct time stamp formatted once, then every line,
-    data as upper-case hex, and the time order of each drain, in one compiled call
-    (hilgate.framelog_kernels.render), and one unbuffered write. The lines are those candump writes, in the
+    `flush`, `close`), the held frames are written: every line (its time stamp, its kind's text, its data as
+    upper-case hex) in the time order of its drain, by one compiled call (hilgate.framelog_kernels.render),
+    then one unbuffered write. The lines are those candump writes, in the
     order of the module docstring. `frames` counts the frames taken, `frames_written` those in the file."""
 
     def __init__(self, path: str | Path, buses: dict[str, Any]) -> None:
@@ -277,11 +281,14 @@ class FrameLog:
         self._buses = buses  # the channel name written in the log -> a LoopbackBus endpoint that only listens
         self.frames = 0
         self.frames_written = 0
-        # per channel: its name, what takes its frames, the kind of its plain data frames by id (the flags is_fd
-        # and bitrate_switch that kind was made for, the kind) and of its other frames by their attributes
-        self._plan: list[tuple[str, Callable[[], list[Any]], dict[Any, tuple[Any, Any, int]],
-                               dict[tuple[Any, ...], int]]] = [
-            (channel, _taker(bus), {}, {}) for channel, bus in buses.items()]
+        # per channel: what takes its frames, the kind of its plain data frames by id (the flags is_fd and
+        # bitrate_switch that kind was made for, the kind), and what finds the kind of any other frame (cached by
+        # its attributes)
+        self._plan: list[tuple[Callable[[], list[Any]], _PlainKinds, Callable[[Any], int]]] = []
+        for channel, bus in buses.items():
+            plain = _PlainKinds()
+            self._plan.append((_taker(bus), plain, functools.partial(self._kind, channel, plain, {})))
+        self._remote = False  # set by _kind: the channel's frames include a remote frame
         self._kind_of_text: dict[str, int] = {}
         self._kind_texts: list[str] = []
         self._kind_arrays: tuple[np.ndarray, np.ndarray] | None = None
@@ -290,7 +297,7 @@ class FrameLog:
         # held) and whether it spans several channels (then sorted by time)
         self._kinds: list[int] = []
         self._stamps: list[float] = []
-        self._lengths: list[int] = []
+        self._lengths: list[int] = []  # (array("q", ...) at a write: numpy's conversion of a list costs 4x more)
         self._chunks: list[bytes] = []
         self._ends: list[int] = []
         self._by_time: list[bool] = []
@@ -302,33 +309,31 @@ class FrameLog:
         """Take every frame received since the last call (outside the timed compute); written when the text held
         may reach FRAME_LOG_WRITE_BYTES."""
         kinds = self._kinds
-        add_kind = kinds.append
-        add_stamp = self._stamps.append
+        stamps = self._stamps
         datas: list[Any] = []
-        add_data = datas.append
         held = len(kinds)
         channels = 0
         try:
-            for channel, take, plain, other in self._plan:
+            for take, plain, kind_of in self._plan:
                 msgs = take()
                 if not msgs:
                     continue
                 channels += 1
-                get = plain.get
-                for msg in msgs:
-                    known = get(msg.arbitration_id)
-                    if (known is not None and known[0] is msg.is_fd and known[1] is msg.bitrate_switch
-                            and not (msg.error_state_indicator or msg.is_extended_id or msg.is_error_frame
-                                     or msg.is_remote_frame)):
-                        add_kind(known[2])
-                        add_data(msg.data)
-                    else:  # a kind not seen yet on this channel, another kind with this id, or not a plain frame
-                        add_kind(self._kind(channel, plain, other, msg))
-                        add_data(b"" if msg.is_remote_frame else msg.data)
-                    add_stamp(msg.timestamp)
+                self._remote = False
+                # a plain data frame of a kind seen on this channel: the kind its id had, when its flags are the same
+                kinds += [known[2] if ((known := plain[m.arbitration_id])[0] is m.is_fd
+                                       and known[1] is m.bitrate_switch
+                                       and not (m.error_state_indicator or m.is_extended_id or m.is_error_frame
+                                                or m.is_remote_frame))
+                          else kind_of(m) for m in msgs]
+                stamps += [m.timestamp for m in msgs]
+                if self._remote:  # a remote frame's line has no data digits, whatever data it carries
+                    datas += [b"" if m.is_remote_frame else m.data for m in msgs]
+                else:
+                    datas += [m.data for m in msgs]
             chunk = b"".join(datas)
         except BaseException:  # a frame that cannot be logged: this drain's frames are dropped, as before
-            del kinds[held:], self._stamps[held:]
+            del kinds[held:], stamps[held:]
             raise
         n = len(kinds) - held
         if not n:
@@ -342,12 +347,12 @@ class FrameLog:
         if self._held_bytes >= FRAME_LOG_WRITE_BYTES:
             self.flush()
 
-    def _kind(self, channel: str, plain: dict[Any, tuple[Any, Any, int]], other: dict[tuple[Any, ...], int],
-              msg: Any) -> int:
+    def _kind(self, channel: str, plain: _PlainKinds, other: dict[tuple[Any, ...], int], msg: Any) -> int:
         """The kind of a frame that is not a known plain data frame of its channel (cached for a data frame)."""
         key = (msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator, msg.is_extended_id,
                msg.is_error_frame)
         if msg.is_remote_frame:  # the text holds the DLC: never cached by attributes
+            self._remote = True
             return self._kind_id(self._prefix(channel, *key) + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"))
         kind = other.get(key)
         if kind is None:
@@ -384,7 +389,7 @@ class FrameLog:
         fh = self._fh
         if not n or fh is None:
             return
-        stamps = np.array(self._stamps, dtype=np.float64)
+        stamps = np.frombuffer(array.array("d", self._stamps), dtype=np.float64)
         data = b"".join(self._chunks)
         if self._kind_arrays is None:
             encoded = [t.encode(self._encoding) for t in self._kind_texts]
@@ -397,9 +402,11 @@ class FrameLog:
             self._out = np.empty(max(bound, 2 * self._out.size), dtype=np.uint8)
         if self._order.size < n:
             self._order = np.empty(max(n, 2 * self._order.size), dtype=np.int64)
-        size = self._render(self._out, np.array(self._kinds, dtype=np.int64), np.array(self._lengths, dtype=np.int64),
+        size = self._render(self._out, np.frombuffer(array.array("q", self._kinds), dtype=np.int64),
+                            np.frombuffer(array.array("q", self._lengths), dtype=np.int64),
                             np.frombuffer(data, dtype=np.uint8), stamps, kind_text, kind_off,
-                            np.array(self._ends, dtype=np.int64), np.array(self._by_time, dtype=np.uint8),
+                            np.frombuffer(array.array("q", self._ends), dtype=np.int64),
+                            np.frombuffer(bytearray(self._by_time), dtype=np.uint8),
                             self._order)
         if size >= 0:
             text: Any = self._out.data[:size]
@@ -414,9 +421,11 @@ class FrameLog:
         self._ends.clear()
         self._by_time.clear()
         self._held_bytes = 0
-        while text:
+        while text:  # FileIO: one write, unless the disk takes less (then OSError when it takes nothing)
             written = fh.write(text)
-            text = text[written:] if written else text
+            if not written:
+                raise OSError(f"{fh.name}: frame log write took no bytes (disk full?)")
+            text = text[written:]
         self.frames_written += n
 
     def close(self) -> None:
@@ -427,6 +436,19 @@ class FrameLog:
             self._fh = None
         for bus in self._buses.values():
             bus.shutdown()
+
+
+_MISSING = object()  # no frame's flag is this object
+
+
+class _PlainKinds(dict[Any, tuple[Any, Any, int]]):
+    """A channel's plain data frames (standard id, no error, remote or ESI flag): id -> (is_fd, bitrate_switch,
+    kind) of the last such frame of that id. An id not seen yet gives flags that no frame has."""
+
+    __slots__ = ()
+
+    def __missing__(self, key: Any) -> tuple[Any, Any, int]:
+        return (_MISSING, _MISSING, -1)
 
 
 def _taker(bus: Any) -> Callable[[], list[Any]]:
