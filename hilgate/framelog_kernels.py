@@ -33,7 +33,8 @@ STAMP_MAX = 20  # bytes of a stamp text below STAMP_LIMIT: "(-2147483648.000000)
 _U8 = nt.Array(nt.uint8, 1, "C")
 _BYTES = nt.Array(nt.uint8, 1, "C", readonly=True)  # np.frombuffer of a bytes object
 _I64 = nt.Array(nt.int64, 1, "C")
-_F64 = nt.Array(nt.float64, 1, "C")
+_IN_I64 = nt.Array(nt.int64, 1, "C", readonly=True)  # np.frombuffer of packed bytes
+_IN_F64 = nt.Array(nt.float64, 1, "C", readonly=True)
 
 
 @kernel()
@@ -103,7 +104,7 @@ def put_stamp(out, pos, t):  # type: ignore[no-untyped-def]
     return pos + 8
 
 
-@kernel(nt.int64(_U8, _I64, _I64, _BYTES, _F64, _BYTES, _I64, _I64, _U8, _I64))
+@kernel(nt.int64(_U8, _IN_I64, _IN_I64, _BYTES, _IN_F64, _BYTES, _I64, _IN_I64, _BYTES, _I64))
 def render(out, kinds, lengths, data, stamps, kind_text, kind_off, drain_ends, drain_sorted, order):  # type: ignore[no-untyped-def]
     """Write the batch's lines into `out` (at least STAMP_MAX + the longest kind text + 1 bytes a frame, and two a
     data byte) and return how many bytes; -1, with nothing written, when a time stamp is not below STAMP_LIMIT

@@ -22,7 +22,6 @@ same directory is refused, naming the holder; the lock dies with its process). `
 
 from __future__ import annotations
 
-import array
 import contextlib
 import fcntl
 import functools
@@ -30,6 +29,7 @@ import io
 import json
 import os
 import queue
+import struct
 import sys
 import threading
 import time
@@ -297,7 +297,7 @@ class FrameLog:
         # held) and whether it spans several channels (then sorted by time)
         self._kinds: list[int] = []
         self._stamps: list[float] = []
-        self._lengths: list[int] = []  # (array("q", ...) at a write: numpy's conversion of a list costs 4x more)
+        self._lengths: list[int] = []
         self._chunks: list[bytes] = []
         self._ends: list[int] = []
         self._by_time: list[bool] = []
@@ -389,7 +389,7 @@ class FrameLog:
         fh = self._fh
         if not n or fh is None:
             return
-        stamps = np.frombuffer(array.array("d", self._stamps), dtype=np.float64)
+        stamps = np.frombuffer(_pack("d", self._stamps), dtype=np.float64)
         data = b"".join(self._chunks)
         if self._kind_arrays is None:
             encoded = [t.encode(self._encoding) for t in self._kind_texts]
@@ -402,11 +402,11 @@ class FrameLog:
             self._out = np.empty(max(bound, 2 * self._out.size), dtype=np.uint8)
         if self._order.size < n:
             self._order = np.empty(max(n, 2 * self._order.size), dtype=np.int64)
-        size = self._render(self._out, np.frombuffer(array.array("q", self._kinds), dtype=np.int64),
-                            np.frombuffer(array.array("q", self._lengths), dtype=np.int64),
+        size = self._render(self._out, np.frombuffer(_pack("q", self._kinds), dtype=np.int64),
+                            np.frombuffer(_pack("q", self._lengths), dtype=np.int64),
                             np.frombuffer(data, dtype=np.uint8), stamps, kind_text, kind_off,
-                            np.frombuffer(array.array("q", self._ends), dtype=np.int64),
-                            np.frombuffer(bytearray(self._by_time), dtype=np.uint8),
+                            np.frombuffer(_pack("q", self._ends), dtype=np.int64),
+                            np.frombuffer(bytes(self._by_time), dtype=np.uint8),
                             self._order)
         if size >= 0:
             text: Any = self._out.data[:size]
@@ -436,6 +436,12 @@ class FrameLog:
             self._fh = None
         for bus in self._buses.values():
             bus.shutdown()
+
+
+def _pack(code: str, values: list[Any]) -> bytes:
+    """`values` as native int64 ("q") or float64 ("d") bytes: a struct packs a list 2-4 times faster than numpy
+    or array.array convert it."""
+    return struct.pack(f"{len(values)}{code}", *values)
 
 
 _MISSING = object()  # no frame's flag is this object
