@@ -138,37 +138,43 @@ def render(out, kinds, lengths, data, stamps, kind_text, kind_off, drain_ends, d
                         j -= 1
                     order[j + 1] = k
         start = end
-    offs = np.empty(n + 1, dtype=np.int64)
+    # the lines; every index unsigned (numba then leaves out the wrap-around of negative indices: half the time)
+    offs = np.empty(n + 1, dtype=np.uint64)
     offs[0] = 0
     for i in range(n):
-        offs[i + 1] = offs[i] + 2 * lengths[i]
-    digits = _HEX2[data].view(np.uint8)  # every data byte's two hex digits, in order
-    pos = 0
+        offs[i + 1] = offs[i] + np.uint64(lengths[i])
+    one = np.uint64(1)
+    two = np.uint64(2)
+    pos = np.uint64(0)
     last_bits = np.int64(0)
-    last_start = -1
-    last_size = 0
+    last_start = np.uint64(0)
+    last_size = np.uint64(0)
+    stamped = False
     bits = stamps.view(np.int64)
     for ii in range(n):
-        i = order[ii]
-        if last_start >= 0 and bits[i] == last_bits:  # the stamp of the line before (by bits: -0.0 apart)
-            out[pos:pos + last_size] = out[last_start:last_start + last_size]
-            pos += last_size
+        i = np.uint64(order[ii])
+        if stamped and bits[i] == last_bits:  # the stamp of the line before (by bits: -0.0 apart from 0.0)
+            for j in range(last_start, last_start + last_size):
+                out[pos] = out[j]
+                pos += one
         else:
             last_start = pos
-            pos = put_stamp(out, pos, stamps[i])
+            pos = np.uint64(put_stamp(out, np.int64(pos), stamps[i]))
             last_size = pos - last_start
             last_bits = bits[i]
-        a = kind_off[kinds[i]]
-        b = kind_off[kinds[i] + 1]
-        out[pos:pos + b - a] = kind_text[a:b]
-        pos += b - a
-        a = offs[i]
-        b = offs[i + 1]
-        out[pos:pos + b - a] = digits[a:b]
-        pos += b - a
+            stamped = True
+        k = np.uint64(kinds[i])
+        for j in range(np.uint64(kind_off[k]), np.uint64(kind_off[k + one])):
+            out[pos] = kind_text[j]
+            pos += one
+        for j in range(offs[i], offs[i + one]):
+            h = _HEX2[data[j]]
+            out[pos] = np.uint8(h & 0xFF)
+            out[pos + one] = np.uint8(h >> 8)
+            pos += two
         out[pos] = 10
-        pos += 1
-    return pos
+        pos += one
+    return np.int64(pos)
 
 
 def render_python(kinds: list[int], lengths: list[int], data: bytes, stamps: list[float], stamp_texts: list[str],
