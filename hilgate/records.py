@@ -27,6 +27,7 @@ import fcntl
 import functools
 import io
 import json
+import operator
 import os
 import queue
 import struct
@@ -284,11 +285,13 @@ class FrameLog:
         # per channel: what takes its frames, the kind of its plain data frames by id (the flags is_fd and
         # bitrate_switch that kind was made for, the kind), and what finds the kind of any other frame (cached by
         # its attributes)
-        self._plan: list[tuple[Callable[[], list[Any]], _PlainKinds, Callable[[Any], int]]] = []
+        self._plan: list[tuple[list[Any] | None, Callable[[], list[Any]], _PlainKinds, Callable[[Any], int]]] = []
         for channel, bus in buses.items():
             plain = _PlainKinds()
-            self._plan.append((_taker(bus), plain, functools.partial(self._kind, channel, plain, {})))
-        self._remote = False  # set by _kind: the channel's frames include a remote frame
+            self._plan.append((getattr(bus, "received", None), _taker(bus), plain,
+                               functools.partial(self._kind, channel, plain, {})))
+        self._remote = False  # set by _kind: the drain's frames include a remote frame
+        self._remote_kind: list[bool] = []  # per kind: a remote frame's (its line has no data)
         self._kind_of_text: dict[str, int] = {}
         self._kind_texts: list[str] = []
         self._kind_arrays: tuple[np.ndarray, np.ndarray] | None = None
@@ -313,24 +316,29 @@ class FrameLog:
         datas: list[Any] = []
         held = len(kinds)
         channels = 0
+        self._remote = False
         try:
-            for take, plain, kind_of in self._plan:
-                msgs = take()
-                if not msgs:
-                    continue
+            for received, take, plain, kind_of in self._plan:
+                if received is not None:  # a LoopbackListener's list: taken as its take_all does, without a call
+                    if not received:
+                        continue
+                    msgs = received[:]
+                    del received[:len(msgs)]
+                else:
+                    msgs = take()
+                    if not msgs:
+                        continue
                 channels += 1
-                self._remote = False
                 # a plain data frame of a kind seen on this channel: the kind its id had, when its flags are the same
                 kinds += [known[2] if ((known := plain[m.arbitration_id])[0] is m.is_fd
                                        and known[1] is m.bitrate_switch
                                        and not (m.error_state_indicator or m.is_extended_id or m.is_error_frame
                                                 or m.is_remote_frame))
                           else kind_of(m) for m in msgs]
-                stamps += [m.timestamp for m in msgs]
-                if self._remote:  # a remote frame's line has no data digits, whatever data it carries
-                    datas += [b"" if m.is_remote_frame else m.data for m in msgs]
-                else:
-                    datas += [m.data for m in msgs]
+                stamps += map(_TIMESTAMP, msgs)
+                datas += map(_DATA, msgs)
+            if self._remote:  # a remote frame's line has no data digits, whatever data it carries
+                self._remove_remote_data(datas, held)
             chunk = b"".join(datas)
         except BaseException:  # a frame that cannot be logged: this drain's frames are dropped, as before
             del kinds[held:], stamps[held:]
@@ -347,13 +355,19 @@ class FrameLog:
         if self._held_bytes >= FRAME_LOG_WRITE_BYTES:
             self.flush()
 
+    def _remove_remote_data(self, datas: list[Any], held: int) -> None:
+        """No data for the remote frames of the drain (frames `held`.. of the held ones, `datas` theirs)."""
+        for i, kind in enumerate(self._kinds[held:]):
+            if self._remote_kind[kind]:
+                datas[i] = b""
+
     def _kind(self, channel: str, plain: _PlainKinds, other: dict[tuple[Any, ...], int], msg: Any) -> int:
         """The kind of a frame that is not a known plain data frame of its channel (cached for a data frame)."""
         key = (msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator, msg.is_extended_id,
                msg.is_error_frame)
         if msg.is_remote_frame:  # the text holds the DLC: never cached by attributes
             self._remote = True
-            return self._kind_id(self._prefix(channel, *key) + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"))
+            return self._kind_id(self._prefix(channel, *key) + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"), True)
         kind = other.get(key)
         if kind is None:
             kind = other[key] = self._kind_id(self._prefix(channel, *key))
@@ -361,12 +375,13 @@ class FrameLog:
             plain[msg.arbitration_id] = (msg.is_fd, msg.bitrate_switch, kind)
         return kind
 
-    def _kind_id(self, text: str) -> int:
+    def _kind_id(self, text: str, remote: bool = False) -> int:
         kind = self._kind_of_text.get(text)
         if kind is None:
             size = len(text.encode(self._encoding))  # raises here for a channel name the encoding cannot write
             kind = self._kind_of_text[text] = len(self._kind_texts)
             self._kind_texts.append(text)
+            self._remote_kind.append(remote)
             self._kind_arrays = None
             self._line_bound = max(self._line_bound, self._stamp_max + size + 1)
         return kind
@@ -436,6 +451,10 @@ class FrameLog:
             self._fh = None
         for bus in self._buses.values():
             bus.shutdown()
+
+
+_TIMESTAMP = operator.attrgetter("timestamp")
+_DATA = operator.attrgetter("data")
 
 
 def _pack(code: str, values: list[Any]) -> bytes:

@@ -264,6 +264,12 @@ class LoopbackListener(LoopbackBus):
         del q[:len(msgs)]
         return msgs
 
+    @property
+    def received(self) -> list[can.Message]:
+        """The list of frames received and not taken, oldest first, for a consumer that takes them itself as
+        `take_all` does (`msgs = q[:]`, then `del q[:len(msgs)]`); never append to it or reorder it."""
+        return self._queue  # type: ignore[return-value]
+
     def receive_all(self) -> list[can.Message]:
         return self.take_all()
 

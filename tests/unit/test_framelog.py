@@ -328,6 +328,7 @@ def test_a_listener_endpoint_takes_every_frame_at_once_and_sends_nothing() -> No
     msgs = [make_message(0x181 + i, bytes([i])) for i in range(5)]
     tx.send(msgs[0])
     tx.send_many(msgs[1:])
+    assert rx.received == msgs and rx.pending == 5
     assert rx.pending == 5 and rx.recv(0) is msgs[0] and rx.take_all() == msgs[1:] and rx.take_all() == []
     assert rx.receive_all() == [] and rx.recv(0.01) is None and rx.rx_queue is None
     with pytest.raises(can.CanOperationError, match="does not send"):
