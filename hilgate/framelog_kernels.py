@@ -152,22 +152,22 @@ def render(out, kinds, lengths, data, stamps, kind_text, kind_off, drain_ends, d
     stamped = False
     bits = stamps.view(np.int64)
     for ii in range(n):
-        i = np.uint64(order[ii])
-        if stamped and bits[i] == last_bits:  # the stamp of the line before (by bits: -0.0 apart from 0.0)
+        f = np.uint64(order[ii])
+        if stamped and bits[f] == last_bits:  # the stamp of the line before (by bits: -0.0 apart from 0.0)
             for j in range(last_start, last_start + last_size):
                 out[pos] = out[j]
                 pos += one
         else:
             last_start = pos
-            pos = np.uint64(put_stamp(out, np.int64(pos), stamps[i]))
+            pos = np.uint64(put_stamp(out, np.int64(pos), stamps[f]))
             last_size = pos - last_start
-            last_bits = bits[i]
+            last_bits = bits[f]
             stamped = True
-        k = np.uint64(kinds[i])
+        k = np.uint64(kinds[f])
         for j in range(np.uint64(kind_off[k]), np.uint64(kind_off[k + one])):
             out[pos] = kind_text[j]
             pos += one
-        for j in range(offs[i], offs[i + one]):
+        for j in range(offs[f], offs[f + one]):
             h = _HEX2[data[j]]
             out[pos] = np.uint8(h & 0xFF)
             out[pos + one] = np.uint8(h >> 8)
