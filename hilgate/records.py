@@ -27,7 +27,6 @@ import fcntl
 import functools
 import io
 import json
-import operator
 import os
 import queue
 import struct
@@ -313,7 +312,7 @@ class FrameLog:
         may reach FRAME_LOG_WRITE_BYTES."""
         kinds = self._kinds
         stamps = self._stamps
-        datas: list[Any] = []
+        taken: list[Any] = []  # the drain's frames, channel after channel
         held = len(kinds)
         channels = 0
         self._remote = False
@@ -335,8 +334,11 @@ class FrameLog:
                                        and not (m.error_state_indicator or m.is_extended_id or m.is_error_frame
                                                 or m.is_remote_frame))
                           else kind_of(m) for m in msgs]
-                stamps += map(_TIMESTAMP, msgs)
-                datas += map(_DATA, msgs)
+                taken += msgs
+            # (comprehensions over all the drain's frames: an attrgetter map reads a slot through the type's
+            # dictionary, some 40% more instructions a frame than the comprehension's specialized read)
+            stamps += [m.timestamp for m in taken]
+            datas = [m.data for m in taken]
             if self._remote:  # a remote frame's line has no data digits, whatever data it carries
                 self._remove_remote_data(datas, held)
             chunk = b"".join(datas)
@@ -451,10 +453,6 @@ class FrameLog:
             self._fh = None
         for bus in self._buses.values():
             bus.shutdown()
-
-
-_TIMESTAMP = operator.attrgetter("timestamp")
-_DATA = operator.attrgetter("data")
 
 
 def _pack(code: str, values: list[Any]) -> bytes:
