@@ -44,7 +44,8 @@ _OK = ControlStatus.OK
 _STOP: dict[int, tuple[ControlStatus, str]] = {
     CK.CT_SINGULAR: (ControlStatus.MODEL_SINGULAR, "Singular matrix"),
     CK.CT_JOINTS_NOT_FINITE: (ControlStatus.INPUT_NOT_FINITE, "measured joints not finite"),
-    CK.CT_POSE_NOT_FINITE: (ControlStatus.INPUT_NOT_FINITE, "measured pose not finite")}
+    CK.CT_POSE_NOT_FINITE: (ControlStatus.INPUT_NOT_FINITE, "measured pose not finite"),
+    CK.CT_BAD_SHAPE: (ControlStatus.INPUT_NOT_FINITE, "reference rows or work buffer of the wrong size")}
 
 
 _f64 = f64
@@ -122,33 +123,60 @@ class ComputedTorqueController:
 
     def _compute(self, time_s: float, measured: MeasuredState, trajectory: JointTrajectory, k: int,
                  state: ControllerState) -> ControlResult:
-        th = _f64(measured.theta)
-        thd = _f64(measured.theta_dot)
-        if th.shape != (9,) or thd.shape != (9,):
-            return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured joints not finite")
         pose = measured.pose
-        if pose is None:
-            p, Q, r = self._no_pose
-        else:
-            p, Q, r = _f64(pose.p), _f64(pose.Q), _f64(pose.r)
-            if p.shape != (3,) or r.shape != (3,) or Q.shape != (3, 3):
-                return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured pose not finite")
+        p, Q, r = self._no_pose if pose is None else (pose.p, pose.Q, pose.r)
         work = self._work
-        code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, th, thd,
-                           pose is not None, p, Q, r, trajectory.packed, k, work)
+        code = CK.CT_BAD_SHAPE
+        if not _ct_prepare._can_compile:  # compiled: numba checks the types, the kernel the sizes
+            try:
+                code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, measured.theta,
+                                   measured.theta_dot, pose is not None, p, Q, r, trajectory.packed, k, work)
+            except TypeError:
+                code = CK.CT_BAD_SHAPE
+        if code == CK.CT_BAD_SHAPE:  # not compiled yet, or arrays to convert and check
+            th = _f64(measured.theta)
+            thd = _f64(measured.theta_dot)
+            if th.shape != (9,) or thd.shape != (9,):
+                return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured joints not finite")
+            if pose is not None:
+                p, Q, r = _f64(pose.p), _f64(pose.Q), _f64(pose.r)
+                if p.shape != (3,) or r.shape != (3,) or Q.shape != (3, 3):
+                    return stop_result(state, ControlStatus.INPUT_NOT_FINITE, "measured pose not finite")
+            code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, th, thd,
+                               pose is not None, p, Q, r, trajectory.packed, k, work)
         if code:
-            status, reason = _STOP[code]
-            return stop_result(state, status, f"{self.kind}: {reason}" if code == CK.CT_SINGULAR else reason)
+            return self.prepare_stop(code, state)
         tau = np.empty(9)
-        n_sat = _ct_finish(work, _rnea(self._pin_model, self._pin_data, self._q15, self._v0, self._a15),
-                           self.torque_limit_nm, tau)
+        n_sat = self.finish_into(work, self._q15, self._a15, tau)
         if n_sat < 0:
-            return stop_result(state, ControlStatus.OUTPUT_NOT_FINITE, f"{self.kind}: output not finite")
+            return self.output_stop(state)
         if pose is None and self._mode > 1:
             return ControlResult(tau, ControllerState(state.integral_rad_s, time_s, state.cycles + 1),
                                  ControlStatus.NO_POSE,
                                  "no forward-kinematics pose: equal share of the platform this cycle", n_sat)
         return ControlResult(tau, ControllerState(state.integral_rad_s, time_s, state.cycles + 1), _OK, "", n_sat)
+
+    @property
+    def mode(self) -> int:
+        """The law as the kernels take it: 1 (C1), 2 (C2), 3 (C3)."""
+        return self._mode
+
+    def prepare_stop(self, code: int, state: ControllerState) -> ControlResult:
+        """The stop result of a failure code of control_kernels.ct_prepare."""
+        status, reason = _STOP[code]
+        return stop_result(state, status, f"{self.kind}: {reason}" if code == CK.CT_SINGULAR else reason)
+
+    def output_stop(self, state: ControllerState) -> ControlResult:
+        """The stop result of a non-finite torque (ct_finish)."""
+        return stop_result(state, ControlStatus.OUTPUT_NOT_FINITE, f"{self.kind}: output not finite")
+
+    def finish_into(self, work: np.ndarray, q15: np.ndarray, a15: np.ndarray, tau: np.ndarray) -> int:
+        """The second half of the law on ct_prepare's work buffer (WORK layout; q15, a15: its views
+        work[W_Q:W_Q + 15], work[W_A:W_A + 15], the RNEA's input): the one RNEA of the cycle, then
+        control_kernels.ct_finish into tau (9,); returns the number of torques clipped, -1 (tau zeroed) when one
+        is not finite, -2 (nothing written) when tau or work has not its size. Inside the cycle."""
+        return _ct_finish(work, _rnea(self._pin_model, self._pin_data, q15, self._v0, a15), self.torque_limit_nm,
+                          tau)
 
     # -- off-line helpers (tests, reports) ----------------------------------------------------------
     def platform_forces(self, measured: MeasuredState, trajectory: JointTrajectory, k: int) -> np.ndarray:
