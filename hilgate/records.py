@@ -11,7 +11,9 @@ A run record is two files in the output directory:
 The frame log is candump's log format (`(seconds.micro) channel id#data`, the seconds zero-padded to ten
 digits and the microseconds to six as `candump -L` writes them; `id##Fdata` for CAN FD with F the flags
 nibble, `id#R` for a remote frame, 8 hex digits for an extended id), readable by `can.LogReader` /
-`canplayer`; its channels are named after the rig's buses (`leg1`, ...).
+`canplayer`; its channels are named after the rig's buses (`leg1`, ...). The log holds the frames of several
+cycles and writes them when their text may reach FRAME_LOG_WRITE_BYTES (64 KiB), so a run killed with SIGKILL
+loses at most that much of the log's end, as a 64 KiB write buffer would.
 
 `claim_run_dir(out_dir)` takes an exclusive lock on an output directory for one run (a second run into the
 same directory is refused, naming the holder; the lock dies with its process). `EventLog` appends events to
@@ -22,9 +24,12 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
+import io
 import json
 import os
 import queue
+import struct
 import sys
 import threading
 import time
@@ -244,70 +249,144 @@ CAN_ERR_BUSERROR = 0x0000_0080
 
 _STAMP = "({:017.6f})".format  # candump's (%010lu.%06lu)
 
+# The frame log writes when the text it holds may reach this many bytes (an upper bound: stamps of 19 characters,
+# every line prefix as long as the longest): a run killed with SIGKILL loses at most that much of the log's end,
+# as a 64 KiB write buffer would.
+FRAME_LOG_WRITE_BYTES = 1 << 16
+
 
 class FrameLog:
     """candump-format log of every frame seen on a set of in-process channels (an extra bus endpoint each).
 
-    Per frame, a drain reads the attributes its line depends on, looks up the cached line prefix of its kind
-    (channel, id, flags) and writes its data's hex digits; the time stamp, the costliest part of a line, is
-    formatted once per drain when every frame of it has the same one (a lockstep cycle's), else once per frame;
-    the drain's lines are written with one join and one write."""
+    A drain (between cycles) takes every frame off the buses and keeps of each only what its line needs, as
+    plain numbers: its kind (the cached text of its line between the time stamp and the data: channel, id,
+    flags; a remote frame's whole text), its time stamp, and its data bytes (one bytes object per drain, so a
+    message is not held after the drain that took it). A frame of a kind seen before on its channel costs a
+    dict look-up by id and a check of its flags. When the text held may reach FRAME_LOG_WRITE_BYTES (and in
+    `flush`, `close`), the held frames are written: every line (its time stamp, its kind's text, its data as
+    upper-case hex) in the time order of its drain, by one compiled call (hilgate.framelog_kernels.render),
+    then one unbuffered write. The lines are those candump writes, in the
+    order of the module docstring. `frames` counts the frames taken, `frames_written` those in the file."""
 
     def __init__(self, path: str | Path, buses: dict[str, Any]) -> None:
-        self._fh = Path(path).open("w", buffering=1 << 16)  # noqa: SIM115 - closed by close()
+        from hilgate import compiled, framelog_kernels  # numba: only when a run logs its frames
+
+        compiled.compile_all(("hilgate.framelog_kernels",))
+        self._render = framelog_kernels.render
+        self._render_python = framelog_kernels.render_python
+        self._stamp_max = framelog_kernels.STAMP_MAX  # bytes of a stamp text at most, as the kernel writes it
+        self._fh: IO[bytes] | None = Path(path).open("wb", buffering=0)  # noqa: SIM115 - closed by close()
+        # the channel names are encoded as a text file opened with the defaults would encode them
+        self._encoding = io.TextIOWrapper(io.BytesIO()).encoding
         self._buses = buses  # the channel name written in the log -> a LoopbackBus endpoint that only listens
         self.frames = 0
-        # per channel: its name, the bus's receive_all, the prefixes of its data frames by (id, flags)
-        self._plan: list[tuple[str, Callable[[], list[Any]], dict[tuple[Any, ...], str]]] = [
-            (channel, batch_io(bus).receive_all, {}) for channel, bus in buses.items()]
+        self.frames_written = 0
+        # per channel: what takes its frames, the kind of its plain data frames by id (the flags is_fd and
+        # bitrate_switch that kind was made for, the kind), and what finds the kind of any other frame (cached by
+        # its attributes)
+        self._plan: list[tuple[list[Any] | None, Callable[[], list[Any]], _PlainKinds, Callable[[Any], int]]] = []
+        for channel, bus in buses.items():
+            plain = _PlainKinds()
+            self._plan.append((getattr(bus, "received", None), _taker(bus), plain,
+                               functools.partial(self._kind, channel, plain, {})))
+        self._remote = False  # set by _kind: the drain's frames include a remote frame
+        self._remote_kind: list[bool] = []  # per kind: a remote frame's (its line has no data)
+        self._kind_of_text: dict[str, int] = {}
+        self._kind_texts: list[str] = []
+        self._kind_arrays: tuple[np.ndarray, np.ndarray] | None = None
+        self._line_bound = 0  # bytes of a line without its data digits at most
+        # held frames: per frame its kind, time stamp and data length; per drain its data bytes, its end (frames
+        # held) and whether it spans several channels (then sorted by time)
+        self._kinds: list[int] = []
+        self._stamps: list[float] = []
+        self._lengths: list[int] = []
+        self._chunks: list[bytes] = []
+        self._ends: list[int] = []
+        self._by_time: list[bool] = []
+        self._held_bytes = 0  # an upper bound of the held frames' text
+        self._out = np.empty(0, dtype=np.uint8)
+        self._order = np.empty(0, dtype=np.int64)
 
     def drain(self) -> None:
-        """Write every frame received since the last call (outside the timed compute), in time order across
-        the channels as `candump -L any` logs them (frames of one instant stay in channel order)."""
-        stamps: list[float] = []
-        lines: list[str] = []  # each frame's line after its time stamp, without the newline
-        add = lines.append
+        """Take every frame received since the last call (outside the timed compute); written when the text held
+        may reach FRAME_LOG_WRITE_BYTES."""
+        kinds = self._kinds
+        stamps = self._stamps
+        taken: list[Any] = []  # the drain's frames, channel after channel
+        held = len(kinds)
         channels = 0
-        for channel, receive_all, prefixes in self._plan:
-            msgs = receive_all()
-            if not msgs:
-                continue
-            channels += 1
-            get = prefixes.get
-            for msg in msgs:
-                prefix = get((msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator,
-                              msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame))
-                if prefix is None:  # a kind of frame not seen yet on this channel, or a remote frame
-                    add(self._new_line(channel, prefixes, msg))
+        self._remote = False
+        try:
+            for received, take, plain, kind_of in self._plan:
+                if received is not None:  # a LoopbackListener's list: taken as its take_all does, without a call
+                    if not received:
+                        continue
+                    msgs = received[:]
+                    del received[:len(msgs)]
                 else:
-                    add(prefix + msg.data.hex().upper())
-            stamps += [msg.timestamp for msg in msgs]
-        n = len(lines)
+                    msgs = take()
+                    if not msgs:
+                        continue
+                channels += 1
+                # a plain data frame of a kind seen on this channel: the kind its id had, when its flags are the same
+                kinds += [known[2] if ((known := plain[m.arbitration_id])[0] is m.is_fd
+                                       and known[1] is m.bitrate_switch
+                                       and not (m.error_state_indicator or m.is_extended_id or m.is_error_frame
+                                                or m.is_remote_frame))
+                          else kind_of(m) for m in msgs]
+                taken += msgs
+            # (comprehensions over all the drain's frames: an attrgetter map reads a slot through the type's
+            # dictionary, some 40% more instructions a frame than the comprehension's specialized read)
+            stamps += [m.timestamp for m in taken]
+            datas = [m.data for m in taken]
+            if self._remote:  # a remote frame's line has no data digits, whatever data it carries
+                self._remove_remote_data(datas, held)
+            chunk = b"".join(datas)
+        except BaseException:  # a frame that cannot be logged: this drain's frames are dropped, as before
+            del kinds[held:], stamps[held:]
+            raise
+        n = len(kinds) - held
         if not n:
             return
+        self._lengths += map(len, datas)
+        self._chunks.append(chunk)
+        self._ends.append(len(kinds))
+        self._by_time.append(channels > 1)
         self.frames += n
-        first = stamps[0]
-        # one instant (equal, and not zero: 0.0 and -0.0 are equal but written apart): one time stamp text, and
-        # no reordering
-        if first and stamps.count(first) == n:
-            stamp = _STAMP(first)
-            self._fh.write(stamp + ("\n" + stamp).join(lines) + "\n")
-            return
-        text = [_STAMP(t) + line for t, line in zip(stamps, lines, strict=True)]
-        if channels > 1:  # a stable sort by time, as sorting (time, line) pairs by time would make it
-            text = [text[i] for i in sorted(range(n), key=stamps.__getitem__)]
-        self._fh.write("\n".join(text) + "\n")
+        self._held_bytes += n * self._line_bound + 2 * len(chunk)
+        if self._held_bytes >= FRAME_LOG_WRITE_BYTES:
+            self.flush()
 
-    def _new_line(self, channel: str, prefixes: dict[tuple[Any, ...], str], msg: Any) -> str:
-        """The line of a frame whose prefix is not cached (after its time stamp): the prefix is cached for a data
-        frame; a remote frame's body is 'R', then its DLC when it is not zero (as candump writes it)."""
+    def _remove_remote_data(self, datas: list[Any], held: int) -> None:
+        """No data for the remote frames of the drain (frames `held`.. of the held ones, `datas` theirs)."""
+        for i, kind in enumerate(self._kinds[held:]):
+            if self._remote_kind[kind]:
+                datas[i] = b""
+
+    def _kind(self, channel: str, plain: _PlainKinds, other: dict[tuple[Any, ...], int], msg: Any) -> int:
+        """The kind of a frame that is not a known plain data frame of its channel (cached for a data frame)."""
         key = (msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator, msg.is_extended_id,
                msg.is_error_frame)
-        prefix = self._prefix(channel, *key)
-        if msg.is_remote_frame:
-            return prefix + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R")
-        prefixes[(*key, False)] = prefix
-        return prefix + msg.data.hex().upper()
+        if msg.is_remote_frame:  # the text holds the DLC: never cached by attributes
+            self._remote = True
+            return self._kind_id(self._prefix(channel, *key) + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"), True)
+        kind = other.get(key)
+        if kind is None:
+            kind = other[key] = self._kind_id(self._prefix(channel, *key))
+        if not (msg.error_state_indicator or msg.is_extended_id or msg.is_error_frame):
+            plain[msg.arbitration_id] = (msg.is_fd, msg.bitrate_switch, kind)
+        return kind
+
+    def _kind_id(self, text: str, remote: bool = False) -> int:
+        kind = self._kind_of_text.get(text)
+        if kind is None:
+            size = len(text.encode(self._encoding))  # raises here for a channel name the encoding cannot write
+            kind = self._kind_of_text[text] = len(self._kind_texts)
+            self._kind_texts.append(text)
+            self._remote_kind.append(remote)
+            self._kind_arrays = None
+            self._line_bound = max(self._line_bound, self._stamp_max + size + 1)
+        return kind
 
     @staticmethod
     def _prefix(channel: str, can_id: int, fd: bool, brs: bool, esi: bool, extended: bool, error: bool) -> str:
@@ -321,11 +400,85 @@ class FrameLog:
             return f" {channel} {ident}##{(1 if brs else 0) | (2 if esi else 0):X}"
         return f" {channel} {ident}#"
 
+    def flush(self) -> None:
+        """Write every frame taken so far (one write)."""
+        n = len(self._kinds)
+        fh = self._fh
+        if not n or fh is None:
+            return
+        stamps = np.frombuffer(_pack("d", self._stamps), dtype=np.float64)
+        data = b"".join(self._chunks)
+        if self._kind_arrays is None:
+            encoded = [t.encode(self._encoding) for t in self._kind_texts]
+            kind_off = np.zeros(len(encoded) + 1, dtype=np.int64)
+            np.cumsum([len(t) for t in encoded], out=kind_off[1:])
+            self._kind_arrays = (np.frombuffer(b"".join(encoded), dtype=np.uint8), kind_off)
+        kind_text, kind_off = self._kind_arrays
+        bound = n * self._line_bound + 2 * len(data)
+        if self._out.size < bound:
+            self._out = np.empty(max(bound, 2 * self._out.size), dtype=np.uint8)
+        if self._order.size < n:
+            self._order = np.empty(max(n, 2 * self._order.size), dtype=np.int64)
+        size = self._render(self._out, np.frombuffer(_pack("q", self._kinds), dtype=np.int64),
+                            np.frombuffer(_pack("q", self._lengths), dtype=np.int64),
+                            np.frombuffer(data, dtype=np.uint8), stamps, kind_text, kind_off,
+                            np.frombuffer(_pack("q", self._ends), dtype=np.int64),
+                            np.frombuffer(bytes(self._by_time), dtype=np.uint8),
+                            self._order)
+        if size >= 0:
+            text: Any = self._out.data[:size]
+        else:  # a time stamp of 68 years or more, inf or NaN: written by Python, as it always was
+            text = self._render_python(self._kinds, self._lengths, data, self._stamps,
+                                       [_STAMP(t) for t in self._stamps], self._kind_texts, self._ends,
+                                       self._by_time).encode(self._encoding)
+        self._kinds.clear()
+        self._stamps.clear()
+        self._lengths.clear()
+        self._chunks.clear()
+        self._ends.clear()
+        self._by_time.clear()
+        self._held_bytes = 0
+        while text:  # FileIO: one write, unless the disk takes less (then OSError when it takes nothing)
+            written = fh.write(text)
+            if not written:
+                raise OSError(f"{fh.name}: frame log write took no bytes (disk full?)")
+            text = text[written:]
+        self.frames_written += n
+
     def close(self) -> None:
         self.drain()
-        self._fh.close()
+        self.flush()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
         for bus in self._buses.values():
             bus.shutdown()
+
+
+def _pack(code: str, values: list[Any]) -> bytes:
+    """`values` as native int64 ("q") or float64 ("d") bytes: a struct packs a list 2-4 times faster than numpy
+    or array.array convert it."""
+    return struct.pack(f"{len(values)}{code}", *values)
+
+
+_MISSING = object()  # no frame's flag is this object
+
+
+class _PlainKinds(dict[Any, tuple[Any, Any, int]]):
+    """A channel's plain data frames (standard id, no error, remote or ESI flag): id -> (is_fd, bitrate_switch,
+    kind) of the last such frame of that id. An id not seen yet gives flags that no frame has."""
+
+    __slots__ = ()
+
+    def __missing__(self, key: Any) -> tuple[Any, Any, int]:
+        return (_MISSING, _MISSING, -1)
+
+
+def _taker(bus: Any) -> Callable[[], list[Any]]:
+    """What takes every frame waiting on `bus` now, oldest first: a LoopbackListener's `take_all` (two calls
+    whatever the number of frames), else the batch `receive_all` (frames sent meanwhile stay, on every bus)."""
+    take = getattr(bus, "take_all", None)
+    return take if take is not None else batch_io(bus).receive_all  # type: ignore[no-any-return]
 
 
 # -- one run per output directory ------------------------------------------------------------------------------
