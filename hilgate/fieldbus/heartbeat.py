@@ -1,9 +1,9 @@
 """Fieldbus layer, the master's heartbeat consumer: per node, the last heartbeat seen and its timeout.
 
-`HeartbeatWatch` is told of every heartbeat (`seen(i, now_s)`) and asked once per cycle whether a deadline
-passed (`due(now_s)` is one comparison; `expire(now_s)` returns the nodes that just timed out). Watching
-starts with `arm(now_s)` (the master's NMT start): a node silent before that is not late. The earliest
-deadline is kept so that the usual cycle costs one comparison. Pure bookkeeping: no bus, no clock.
+`HeartbeatWatch` is told of every heartbeat (`seen(i, now_s)`) and asked once per cycle which nodes just timed
+out (`check(now_s)`). Watching starts at the first `check` after `request_arm()` (the master's NMT start): a node
+silent before that is not late. The earliest deadline is kept so that the usual cycle costs one comparison. Pure
+bookkeeping: no bus, no clock.
 """
 
 from __future__ import annotations
