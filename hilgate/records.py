@@ -249,6 +249,18 @@ CAN_ERR_BUSERROR = 0x0000_0080
 
 _STAMP = "({:017.6f})".format  # candump's (%010lu.%06lu)
 
+def candump_prefix(channel: str, can_id: int, fd: bool, brs: bool, esi: bool, extended: bool, error: bool) -> str:
+    """` channel ID#` as candump writes it: 3 hex digits for a standard id, 8 for an extended one; an error frame's
+    id is CAN_ERR_FLAG with its error class (a bus error when the frame names none, as python-can writes and reads
+    it); `##F` for CAN FD with F the flags nibble."""
+    if error:
+        return f" {channel} {CAN_ERR_FLAG | (can_id & 0x1FFF_FFFF or CAN_ERR_BUSERROR):08X}#"
+    ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
+    if fd:
+        return f" {channel} {ident}##{(1 if brs else 0) | (2 if esi else 0):X}"
+    return f" {channel} {ident}#"
+
+
 # The frame log writes when the text it holds may reach this many bytes (an upper bound: stamps of 19 characters,
 # every line prefix as long as the longest): a run killed with SIGKILL loses at most that much of the log's end,
 # as a 64 KiB write buffer would.
@@ -284,11 +296,10 @@ class FrameLog:
         # per channel: what takes its frames, the kind of its plain data frames by id (the flags is_fd and
         # bitrate_switch that kind was made for, the kind), and what finds the kind of any other frame (cached by
         # its attributes)
-        self._plan: list[tuple[list[Any] | None, Callable[[], list[Any]], _PlainKinds, Callable[[Any], int]]] = []
+        self._plan: list[tuple[Callable[[], list[Any]], _PlainKinds, Callable[[Any], int]]] = []
         for channel, bus in buses.items():
             plain = _PlainKinds()
-            self._plan.append((getattr(bus, "received", None), _taker(bus), plain,
-                               functools.partial(self._kind, channel, plain, {})))
+            self._plan.append((_taker(bus), plain, functools.partial(self._kind, channel, plain, {})))
         self._remote = False  # set by _kind: the drain's frames include a remote frame
         self._remote_kind: list[bool] = []  # per kind: a remote frame's (its line has no data)
         self._kind_of_text: dict[str, int] = {}
@@ -317,16 +328,10 @@ class FrameLog:
         channels = 0
         self._remote = False
         try:
-            for received, take, plain, kind_of in self._plan:
-                if received is not None:  # a LoopbackListener's list: taken as its take_all does, without a call
-                    if not received:
-                        continue
-                    msgs = received[:]
-                    del received[:len(msgs)]
-                else:
-                    msgs = take()
-                    if not msgs:
-                        continue
+            for take, plain, kind_of in self._plan:
+                msgs = take()
+                if not msgs:
+                    continue
                 channels += 1
                 # a plain data frame of a kind seen on this channel: the kind its id had, when its flags are the same
                 kinds += [known[2] if ((known := plain[m.arbitration_id])[0] is m.is_fd
@@ -369,10 +374,10 @@ class FrameLog:
                msg.is_error_frame)
         if msg.is_remote_frame:  # the text holds the DLC: never cached by attributes
             self._remote = True
-            return self._kind_id(self._prefix(channel, *key) + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"), True)
+            return self._kind_id(candump_prefix(channel, *key) + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R"), True)
         kind = other.get(key)
         if kind is None:
-            kind = other[key] = self._kind_id(self._prefix(channel, *key))
+            kind = other[key] = self._kind_id(candump_prefix(channel, *key))
         if not (msg.error_state_indicator or msg.is_extended_id or msg.is_error_frame):
             plain[msg.arbitration_id] = (msg.is_fd, msg.bitrate_switch, kind)
         return kind

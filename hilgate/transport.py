@@ -261,8 +261,8 @@ class LoopbackListener(LoopbackBus):
 
     @property
     def received(self) -> list[can.Message]:
-        """The list of frames received and not taken, oldest first, for a consumer that takes them itself as
-        `take_all` does (`msgs = q[:]`, then `del q[:len(msgs)]`); never append to it or reorder it."""
+        """The list of frames received and not taken, oldest first, to look at (take them with `take_all`); never
+        change it."""
         return self._queue  # type: ignore[return-value]
 
     def receive_all(self) -> list[can.Message]:

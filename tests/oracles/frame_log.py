@@ -10,10 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from hilgate.canframe import batch_io
-
-CAN_ERR_FLAG = 0x2000_0000  # linux/can.h: the id of an error frame carries this flag and its error class
-CAN_ERR_BUSERROR = 0x0000_0080
-
+from hilgate.records import candump_prefix
 
 _STAMP = "({:017.6f})".format  # candump's (%010lu.%06lu)
 
@@ -76,23 +73,11 @@ class FrameLog:
         frame; a remote frame's body is 'R', then its DLC when it is not zero (as candump writes it)."""
         key = (msg.arbitration_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator, msg.is_extended_id,
                msg.is_error_frame)
-        prefix = self._prefix(channel, *key)
+        prefix = candump_prefix(channel, *key)
         if msg.is_remote_frame:
             return prefix + (f"R{msg.dlc:X}" if 0 < msg.dlc <= 8 else "R")
         prefixes[(*key, False)] = prefix
         return prefix + msg.data.hex().upper()
-
-    @staticmethod
-    def _prefix(channel: str, can_id: int, fd: bool, brs: bool, esi: bool, extended: bool, error: bool) -> str:
-        """` channel ID#` as candump writes it: 3 hex digits for a standard id, 8 for an extended one; an error
-        frame's id is CAN_ERR_FLAG with its error class (a bus error when the frame names none, as python-can
-        writes and reads it); `##F` for CAN FD with F the flags nibble."""
-        if error:
-            return f" {channel} {CAN_ERR_FLAG | (can_id & 0x1FFF_FFFF or CAN_ERR_BUSERROR):08X}#"
-        ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
-        if fd:
-            return f" {channel} {ident}##{(1 if brs else 0) | (2 if esi else 0):X}"
-        return f" {channel} {ident}#"
 
     def close(self) -> None:
         self.drain()
