@@ -83,14 +83,18 @@ def _seed(target: Path, seeds: list[Path], wanted: frozenset[str] | None = None)
                 continue
 
 
+def _env_user_cache(env: dict[str, str] | os._Environ[str]) -> Path | None:
+    """$XDG_CACHE_HOME/hilgate/numba, else ~/.cache/hilgate/numba from $HOME; None when neither is set."""
+    xdg = env.get("XDG_CACHE_HOME") or (str(Path(env["HOME"]) / ".cache") if env.get("HOME") else "")
+    return Path(xdg) / "hilgate" / "numba" if xdg else None
+
+
 def _user_caches(env: dict[str, str] | os._Environ[str]) -> list[Path]:
     """The cache of the user this process runs as: $XDG_CACHE_HOME or $HOME's, and the one under the home
     directory of the password database, which a system unit without `User=` runs without (systemd sets $HOME
     only for a unit with `User=`): a service started as root finds there what a `hilgate sim` of root compiled."""
-    out: list[Path] = []
-    xdg = env.get("XDG_CACHE_HOME") or (str(Path(env["HOME"]) / ".cache") if env.get("HOME") else "")
-    if xdg:
-        out.append(Path(xdg) / "hilgate" / "numba")
+    own = _env_user_cache(env)
+    out = [own] if own is not None else []
     with contextlib.suppress(KeyError, OSError):  # a uid the password database does not know
         out.append(Path(pwd.getpwuid(os.getuid()).pw_dir) / ".cache" / "hilgate" / "numba")
     return out
@@ -107,9 +111,9 @@ def choose_cache_dir(env: dict[str, str] | os._Environ[str] = os.environ) -> Pat
     service = Path(systemd.split(":")[0]) / "numba" if systemd else None
     if service is not None:
         candidates.append(service)
-    xdg = env.get("XDG_CACHE_HOME") or (str(Path(env["HOME"]) / ".cache") if env.get("HOME") else "")
-    if xdg:
-        candidates.append(Path(xdg) / "hilgate" / "numba")
+    own = _env_user_cache(env)
+    if own is not None:
+        candidates.append(own)
     seeds: list[Path] = []
     for c in candidates:
         if _writable_dir(c):
