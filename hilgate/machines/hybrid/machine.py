@@ -19,7 +19,7 @@ from hilgate.machines.hybrid.guards import WorkspaceGuard
 from hilgate.machines.hybrid.kinematics import HybridKinematics
 from hilgate.machines.hybrid.plant_config import plant_config_from_table
 from hilgate.machines.hybrid.report import figures, plot_run, print_results
-from hilgate.machines.hybrid.task import HybridMotionTask, TaskConfig
+from hilgate.machines.hybrid.task import HybridMotionTask, task_config_from_rig
 from hilgate.machines.hybrid.trajectory import TrajectoryConfig, sampled_test_trajectory
 
 if TYPE_CHECKING:
@@ -84,8 +84,7 @@ class HybridMachine:
     def build_task(self, rig: Rig, fieldbus: Fieldbus) -> HybridMotionTask:
         sec = sections_of(rig)
         desc, kin = load_robot(rig)
-        config = TaskConfig(controller=sec.controller, trajectory=sec.trajectory,
-                            fk_failures_max=rig.executive.fk_failures_max)
+        config = task_config_from_rig(rig)
         period_s = rig.executive.period_s
         return HybridMotionTask(desc=desc, kin=kin, config=config, period_s=period_s,
                                 duration_s=rig.executive.duration_s,

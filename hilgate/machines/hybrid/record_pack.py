@@ -3,7 +3,6 @@ the task's `fill_record` (field by field) is the same row's reference."""
 
 from __future__ import annotations
 
-import numpy as np
 from numba import types as nt
 
 from hilgate.compiled import kernel
@@ -13,17 +12,6 @@ from hilgate.record_kernels import ROW_ARGS, put_f8_mat, put_f8s, put_int, scrat
 TASK_FIELDS = ("k_ref", "theta_d", "p_est", "Q_est", "r_est", "p_d", "Q_d", "r_d", "fk_ok", "fk_iterations",
                "saturated", "fk_ns", "control_ns")
 TASK_KINDS = ("i8", "f8", "f8", "f8", "f8", "f8", "f8", "f8", "u1", "i2", "u1", "i8", "i8")
-
-
-@kernel()
-def put_ref(row, o, ref, k, start, n, sf):  # type: ignore[no-untyped-def]
-    """Elements start .. start + n of row k of the packed reference."""
-    b = sf.view(np.uint8)
-    for c in range(n):
-        sf[0] = ref[k, start + c]
-        oc = o + 8 * c
-        for j in range(8):
-            row[oc + j] = b[j]
 
 
 _F = nt.float64
@@ -47,10 +35,10 @@ def pack_task(rows, i, off, k, ramp_cycles, ref, have_pose, pe_p, pe_Q, pe_r,  #
         put_int(row, off[8], 0, 1, si)
         return
     put_int(row, off[0], k - ramp_cycles, 8, si)
-    put_ref(row, off[1], ref, k, R_TH, 9, sf)
-    put_ref(row, off[5], ref, k, R_P, 3, sf)
-    put_ref(row, off[6], ref, k, R_Q, 9, sf)
-    put_ref(row, off[7], ref, k, R_R, 3, sf)
+    put_f8s(row, off[1], ref[k, R_TH:R_TH + 9], sf)
+    put_f8s(row, off[5], ref[k, R_P:R_P + 3], sf)
+    put_f8s(row, off[6], ref[k, R_Q:R_Q + 9], sf)
+    put_f8s(row, off[7], ref[k, R_R:R_R + 3], sf)
     if have_pose:
         put_f8s(row, off[2], pe_p, sf)
         put_f8_mat(row, off[3], pe_Q, sf)
