@@ -93,7 +93,8 @@ class Fieldbus(Protocol):
 
     Per axis (servo drives, in axis order): `position_rad`, `velocity_rad_s`, `torque_actual_nm`,
     `statusword`, `state`, `last_emcy`. Per node (every node the master watches: the axes first, then
-    other devices such as encoders): `nodes`, `tpdo_age_cycles`. Blocking configuration steps take a
+    other devices such as encoders): `nodes`, `tpdo_age_cycles`, and `tpdo_all_fresh` (every age is 0 after the
+    last `collect`; False when unknown: the executive then reads the ages). Blocking configuration steps take a
     Waiter and raise; the hot path (`send_sync`, `collect`, `set_torque_nm`, `send_rpdos`, `request_state`,
     `drain_events`) never raises.
     """
@@ -104,6 +105,7 @@ class Fieldbus(Protocol):
     torque_actual_nm: np.ndarray
     statusword: np.ndarray
     tpdo_age_cycles: np.ndarray
+    tpdo_all_fresh: bool
     state: list[State402]
     last_emcy: list[Any]
 
@@ -286,7 +288,6 @@ class Executive:
         self._t_sync_ns = 0
         self._last_begin_ns = 0
         self._send_errors_seen = 0
-        self._fresh_flag = hasattr(master, "tpdo_all_fresh")  # it says whether every TPDO came this cycle
         # frame-loss tolerance: cycles with a missing TPDO in the sliding window, per node
         self.loss = LossWindow(len(master.nodes), window_cycles=tpdo_loss_window_cycles, max_missed=tpdo_loss_max)
         self.guards = list(guards)
@@ -479,8 +480,7 @@ class Executive:
         t2 = time.perf_counter_ns()
         m.send_rpdos(now_s)
         t3 = time.perf_counter_ns()
-        if m.counters.get("send_errors", 0) != self._send_errors_seen:  # a send failed in this cycle
-            self._check_send_errors(now_s)
+        self._check_send_errors(now_s)
         # statistics: the gateway's own work is SYNC + collect..send (in lockstep the peer runs in between)
         s = self.stats
         i = s.n
@@ -574,7 +574,7 @@ class Executive:
             if is_fault and self.phase in (Phase.RUNNING, Phase.ENABLING, Phase.STOPPING):
                 self.fault(now_s, kind, text, node=ev.node_id, code=code)
         if self.phase in (Phase.RUNNING, Phase.ENABLING):
-            if not (self._fresh_flag and m.tpdo_all_fresh):  # type: ignore[attr-defined]  # else every age is 0
+            if not m.tpdo_all_fresh:  # else every age is 0
                 age = m.tpdo_age_cycles
                 worst = int(age.argmax())
                 oldest = int(age[worst])
@@ -610,7 +610,7 @@ class Executive:
 
     def _check_send_errors(self, now_s: float) -> None:
         n = self.master.counters.get("send_errors", 0)
-        if n != self._send_errors_seen:
+        if n != self._send_errors_seen:  # a send failed in this cycle
             self._send_errors_seen = n
             if self.phase in (Phase.RUNNING, Phase.ENABLING):
                 self.fault(now_s, "transport", f"CAN send failed in this cycle ({n} send errors so far): "

@@ -221,9 +221,6 @@ class Axis402:
         "fault_reset_hold_cycles",
         "latched",
         "_reset_phase",
-        "_cw_state",
-        "_cw_wanted",
-        "_cw",
         "_steady",
     )
 
@@ -236,9 +233,6 @@ class Axis402:
         self.fault_reset_hold_cycles = fault_reset_hold_cycles
         self.latched = False
         self._reset_phase = 0  # 0: send bit 7 low next; 1..hold: bit 7 high
-        self._cw_state = self.state  # (state, wanted) the cached controlword _cw is for
-        self._cw_wanted = self.wanted
-        self._cw = _NEXT[(self.state, self.wanted)]
         # the controlword of every cycle until `request` or a change of state (None: work it out): set when
         # it has no fault-reset bit, whose edge and hold change from cycle to cycle
         self._steady: int | None = None
@@ -290,11 +284,7 @@ def next_controlwords(axes: Sequence[Axis402]) -> list[int]:
         if ax.latched:
             cw = _HOLD
         else:
-            state, wanted = ax.state, ax.wanted
-            if state is not ax._cw_state or wanted is not ax._cw_wanted:
-                ax._cw_state, ax._cw_wanted = state, wanted
-                ax._cw = _NEXT[(state, wanted)]
-            cw = ax._cw
+            cw = _NEXT[(ax.state, ax.wanted)]
         if cw & CONTROLWORD_FAULT_RESET:
             if ax._reset_phase == 0:
                 cw = CONTROLWORD_DISABLE_VOLTAGE  # bit 7 low first: the drive resets on the rising edge

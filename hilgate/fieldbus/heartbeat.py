@@ -1,9 +1,10 @@
 """Fieldbus layer, the master's heartbeat consumer: per node, the last heartbeat seen and its timeout.
 
 `HeartbeatWatch` is told of every heartbeat (`seen(i, now_s)`) and asked once per cycle which nodes just timed
-out (`check(now_s)`). Watching starts at the first `check` after `request_arm()` (the master's NMT start): a node
-silent before that is not late. The earliest deadline is kept so that the usual cycle costs one comparison. Pure
-bookkeeping: no bus, no clock.
+out (`check(now_s)`; `due(now_s)` says whether that check can find any: one comparison in the usual cycle).
+Watching starts at the first `check` after `request_arm()` (the master's NMT start): a node silent before that is
+not late. The earliest deadline is kept so that the usual cycle costs one comparison. Pure bookkeeping: no bus, no
+clock.
 """
 
 from __future__ import annotations
@@ -48,8 +49,12 @@ class HeartbeatWatch:
             self._update_deadline()
         return resumed
 
+    def due(self, now_s: float) -> bool:
+        """False when `check(now_s)` has nothing to do: no arming requested and no deadline passed."""
+        return self.arm_pending or now_s > self.next_deadline
+
     def check(self, now_s: float) -> list[int]:
-        """Once per cycle: arms if requested; returns the nodes whose heartbeat just timed out."""
+        """Once per cycle (or when `due`): arms if requested; returns the nodes whose heartbeat just timed out."""
         if self.arm_pending:
             self.arm_pending = False
             self.armed = True

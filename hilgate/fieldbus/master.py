@@ -439,7 +439,7 @@ class Master:
             if self.encoders.n:
                 self.encoders.update()
         hb = self.heartbeats
-        if hb.arm_pending or now_s > hb.next_deadline:  # (the usual cycle: no deadline passed, nothing to arm)
+        if hb.due(now_s):  # (the usual cycle: no deadline passed, nothing to arm)
             for i in hb.check(now_s):
                 node = self.nodes[i]
                 self.counters["heartbeat_timeouts"] += 1

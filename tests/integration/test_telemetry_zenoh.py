@@ -172,6 +172,7 @@ class _FakeBusMaster(FakeMaster):
         self.stuck_in_quick_stop = stuck_in_quick_stop
         self.state = [State402.SWITCH_ON_DISABLED] * n
         self.tpdo_age_cycles = np.zeros(n, dtype=np.int64)
+        self.tpdo_all_fresh = False  # the executive reads the ages
         self.fault_at = fault_at
         self.k = 0
         self._pending: list[Any] = []

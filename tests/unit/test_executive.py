@@ -41,6 +41,7 @@ class FakeMaster:
         self.statusword = np.zeros(n, dtype=np.int64)
         self.state = [State402.SWITCH_ON_DISABLED] * n
         self.tpdo_age_cycles = np.zeros(n, dtype=np.int64)
+        self.tpdo_all_fresh = False  # the executive reads the ages
         self.torque_permille = np.zeros(n, dtype=np.int64)
         self.last_emcy: list[Any] = [None] * n
         self.counters = {"send_errors": 0}
