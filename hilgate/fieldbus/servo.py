@@ -13,8 +13,7 @@ Hot path, as measured (tests/bench/bench_pdo.py, nine axes): per-axis work runs 
 numpy call or a numpy scalar access costs more than the arithmetic for nine values); the default RPDO
 mapping (controlword + target torque, one buffer of the image) is packed by one struct call for every axis
 and its frames made from slices of that buffer, one batch per bus, without per-frame bytecode; any other
-mapping goes through the general writers; `set_torque_nm` checks an array only when it is not the one
-of the last call.
+mapping goes through the general writers.
 """
 
 from __future__ import annotations
@@ -41,7 +40,6 @@ from hilgate.fieldbus.sdo import SdoClient
 from hilgate.fieldbus.waiter import Waiter
 
 MODE_CYCLIC_SYNCHRONOUS_TORQUE = 10  # 0x6060 value (CiA 402-2 table 35)
-_NONE = object()  # no array taken yet (what no caller can pass)
 _TWO_PI = 2.0 * math.pi
 
 # hot-path plans (precompiled at construction)
@@ -94,8 +92,6 @@ class ServoAxes:
         # the constants of the compiled torque conversion (hilgate.fieldbus.kernels.torque_permille)
         self._permille_per_nm = np.array([1e6 / a.rated_torque_mnm for a in self.axes])
         self._max_permille = np.array([float(a.max_torque_permille) for a in self.axes])
-        self._shape = (n,)
-        self._torque_in: Any = _NONE  # the last array set_torque_nm took as it was (a float64 C array)
         compile_all(("hilgate.fieldbus.kernels",))  # before any cycle
         self._enabled: list[bool] = [False] * n  # True where OPERATION_ENABLED
         self._prev_statusword: list[int] = [-1] * n
@@ -194,23 +190,16 @@ class ServoAxes:
         """Target torques (N.m, one per axis) for the next RPDOs, as per mille of 0x6076, clipped to
         0x6072. NaN/inf -> 0 and `torque_invalid` set. Returns False if any was invalid or the shape is
         wrong (then nothing changes)."""
-        t = torques
-        if t is not self._torque_in or t.shape != self._shape:  # not the array taken last time (as it is)
-            try:
-                t = f64(torques)
-            except (TypeError, ValueError):
-                self.counters["torque_invalid"] += self.n
-                return False
-            if t.shape != self._shape:
-                self.counters["torque_invalid"] += self.n
-                return False
         try:
-            n_invalid, n_clipped = _torque_permille(t, self._permille_per_nm, self._max_permille,
-                                                    self.torque_permille, self.torque_invalid, self.torque_clipped)
-        except TypeError:  # the array taken last time changed its flags or type since (read-only...): a copy
-            self._torque_in = _NONE
-            return self.set_torque_nm(torques)
-        self._torque_in = torques if t is torques else _NONE  # the caller's own array: kept as checked
+            t = f64(torques)
+        except (TypeError, ValueError):
+            self.counters["torque_invalid"] += self.n
+            return False
+        if t.shape != (self.n,):
+            self.counters["torque_invalid"] += self.n
+            return False
+        n_invalid, n_clipped = _torque_permille(t, self._permille_per_nm, self._max_permille, self.torque_permille,
+                                                self.torque_invalid, self.torque_clipped)
         if n_invalid:
             self.counters["torque_invalid"] += n_invalid
         if n_clipped:
