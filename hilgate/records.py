@@ -299,7 +299,7 @@ class FrameLog:
         self._plan: list[tuple[Callable[[], list[Any]], _PlainKinds, Callable[[Any], int]]] = []
         for channel, bus in buses.items():
             plain = _PlainKinds()
-            self._plan.append((_taker(bus), plain, functools.partial(self._kind, channel, plain, {})))
+            self._plan.append((batch_io(bus).receive_all, plain, functools.partial(self._kind, channel, plain, {})))
         self._remote = False  # set by _kind: the drain's frames include a remote frame
         self._remote_kind: list[bool] = []  # per kind: a remote frame's (its line has no data)
         self._kind_of_text: dict[str, int] = {}
@@ -477,13 +477,6 @@ class _PlainKinds(dict[Any, tuple[Any, Any, int]]):
 
     def __missing__(self, key: Any) -> tuple[Any, Any, int]:
         return (_MISSING, _MISSING, -1)
-
-
-def _taker(bus: Any) -> Callable[[], list[Any]]:
-    """What takes every frame waiting on `bus` now, oldest first: a LoopbackListener's `take_all` (two calls
-    whatever the number of frames), else the batch `receive_all` (frames sent meanwhile stay, on every bus)."""
-    take = getattr(bus, "take_all", None)
-    return take if take is not None else batch_io(bus).receive_all  # type: ignore[no-any-return]
 
 
 # -- one run per output directory ------------------------------------------------------------------------------
