@@ -60,7 +60,7 @@ class ServoAxes:
     TPDO was stored (gathers the outputs, decodes changed statuswords). Outputs (one element per axis,
     SI units): `position_rad`, `velocity_rad_s`, `torque_actual_nm` (NaN until received / when not
     mapped), `statusword`, `state`, `torque_permille`, `torque_invalid`, `torque_clipped`; StateChange
-    events through `event`. `rpdo_frames()` gives the frames of one cycle, per bus.
+    events through `event`. `send_rpdos()` sends the frames of one cycle, one batch per bus.
     A drive-initiated change (a fault while running, or the drive leaving OPERATION ENABLED by itself:
     its heartbeat/SYNC-loss reaction...) latches the axis (`latched[a]`): it is sent quick stop (0x0002)
     until `request_state` is called again, which acknowledges it (from FAULT, the new request makes the
