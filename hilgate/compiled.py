@@ -235,6 +235,14 @@ def f64(x: object) -> np.ndarray:
     return np.array(x, dtype=np.float64, order="C")
 
 
+def is_frozen(dispatcher: Any) -> bool:
+    """True once `compile_all` has compiled this kernel's signatures and frozen them: a call then runs the compiled
+    code or raises TypeError (numba matches the arguments' types against the signatures and never compiles
+    another), so the arrays may go to the kernel unchecked; False before (a call of other types would compile
+    a signature of its own: check and convert first). The one place that reads numba's flag for it."""
+    return not dispatcher._can_compile
+
+
 def compilations() -> int:
     """Signatures compiled or loaded so far over every registered kernel (constant once `compile_all` ran and
     every call matches a registered signature)."""
@@ -242,4 +250,4 @@ def compilations() -> int:
 
 
 __all__ = ["REGISTRY", "CompileReport", "Kernel", "cache_dir", "choose_cache_dir", "compilations", "compile_all",
-           "f64", "kernel"]
+           "f64", "is_frozen", "kernel"]

@@ -69,7 +69,7 @@ def test_the_gateway_of_hilgate_run_has_its_kernels_compiled_before_any_traffic(
         assert {k.name.rpartition(".")[0] for k in kernels} == wanted
         for k in kernels:
             assert len(k.dispatcher.signatures) >= len(k.signatures), k.name
-            assert not k.dispatcher._can_compile, k.name  # a call matching no signature raises, never compiles
+            assert compiled.is_frozen(k.dispatcher), k.name  # a call matching no signature raises, never compiles
         report = gw.task.compile_report.as_dict()  # type: ignore[attr-defined]
         assert report["kernels"] == len([k for k in kernels if k.name.rpartition(".")[0] in task_modules])
     finally:

@@ -443,4 +443,4 @@ def test_a_bench_drive_has_its_kernels_compiled_when_it_is_built() -> None:
                                                                "set_period", "encoder"}
     for k in kernels:
         assert len(k.dispatcher.signatures) >= len(k.signatures), k.name
-        assert not k.dispatcher._can_compile, k.name
+        assert compiled.is_frozen(k.dispatcher), k.name

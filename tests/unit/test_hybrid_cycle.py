@@ -16,8 +16,10 @@ import pytest
 
 from hilgate import compiled
 from hilgate.errors import KinematicsError
+from hilgate.machines.hybrid import computed_torque, forward_kinematics
 from hilgate.machines.hybrid import control_kernels as CK
 from hilgate.machines.hybrid import kernels as K
+from hilgate.machines.hybrid import task as task_module
 from hilgate.machines.hybrid.controllers import ControllerConfig, ControllerState, MeasuredState, build_controller
 from hilgate.machines.hybrid.description import PLATFORM_TYPES, Pose, load_description
 from hilgate.machines.hybrid.dynamics import LegDynamics, PlatformDynamics
@@ -42,6 +44,13 @@ def desc():  # type: ignore[no-untyped-def]
 @pytest.fixture(scope="module", autouse=True)
 def _compiled() -> None:
     compiled.compile_all(("hilgate.machines.hybrid.kernels", "hilgate.machines.hybrid.control_kernels"))
+
+
+def _thaw(monkeypatch: pytest.MonkeyPatch, *kernels: Any) -> None:
+    """These kernels seen as not frozen by compile_all (compiled.is_frozen), as before it ran: their callers
+    check and convert every input."""
+    frozen = compiled.is_frozen
+    monkeypatch.setattr(compiled, "is_frozen", lambda k: k not in kernels and frozen(k))
 
 
 def _separately(kin: HybridKinematics, law: Any, lim: np.ndarray, th: np.ndarray, thd: np.ndarray,
@@ -185,12 +194,47 @@ def test_the_task_cycle_takes_the_general_path_for_other_arrays() -> None:
     assert a.ok and np.array_equal(out, tau_b)
 
 
+def _not_again(x: object) -> Any:
+    raise AssertionError(f"converted again: {type(x).__name__}")
+
+
+def test_arrays_the_compiled_cycle_refused_are_converted_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    fast, general = _task("ct"), _task("ct")
+    ref = fast.reference
+    wide = np.zeros((9, 2))
+    tau_a, tau_b = np.zeros(9), np.zeros(9)
+    k = 20
+    wide[:, 0] = ref.theta[k]
+    # the forward kinematics and the law take what the task converted: their own conversions are not reached
+    monkeypatch.setattr(forward_kinematics, "f64", _not_again)
+    monkeypatch.setattr(computed_torque, "_f64", _not_again)
+    a = fast.step(k, k * T, wide[:, 0], list(ref.theta_dot[k]), tau_a)  # type: ignore[arg-type]
+    b = general._step_general(k, k * T, ref.theta[k].copy(), ref.theta_dot[k].copy(), tau_b)
+    assert a.ok and _outcome(fast, a, tau_a) == _outcome(general, b, tau_b)
+
+
+def test_the_task_cycle_before_the_kernels_are_frozen_is_the_general_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    fast, general = _task("ct-static"), _task("ct-static")
+    monkeypatch.setattr(compiled, "is_frozen", lambda k: False)  # every kernel as before compile_all
+
+    def not_called(*args: object) -> int:
+        raise AssertionError("ct_cycle called before it is frozen")
+
+    monkeypatch.setattr(task_module, "_ct_cycle", not_called)
+    ref = fast.reference
+    tau_a, tau_b = np.zeros(9), np.zeros(9)
+    for k in (30, 31):
+        a = fast.step(k, k * T, ref.theta[k].copy(), ref.theta_dot[k].copy(), tau_a)
+        b = general._step_general(k, k * T, ref.theta[k].copy(), ref.theta_dot[k].copy(), tau_b)
+        assert a.ok and _outcome(fast, a, tau_a) == _outcome(general, b, tau_b)
+
+
 @pytest.mark.parametrize("platform", PLATFORM_TYPES)
 def test_forward_and_inverse_unchecked_give_what_the_checked_path_gives(desc, platform, monkeypatch):  # type: ignore[no-untyped-def]
     kin = HybridKinematics(desc, platform)
     rng = np.random.default_rng(9)
     samples = [kin.sample_pose(rng) for _ in range(30)]
-    assert not K.fk_solve._can_compile and not K.ik_solve._can_compile  # compiled: the unchecked path
+    assert compiled.is_frozen(K.fk_solve) and compiled.is_frozen(K.ik_solve)  # compiled: the unchecked path
 
     def run() -> list[Any]:
         out: list[Any] = []
@@ -223,8 +267,7 @@ def test_forward_and_inverse_unchecked_give_what_the_checked_path_gives(desc, pl
         return out
 
     unchecked = run()
-    monkeypatch.setattr(K.fk_solve, "_can_compile", True)  # as before compile_all: every input checked
-    monkeypatch.setattr(K.ik_solve, "_can_compile", True)
+    _thaw(monkeypatch, K.fk_solve, K.ik_solve)  # as before compile_all: every input checked
     assert run() == unchecked
 
 
@@ -234,7 +277,7 @@ def test_compute_unchecked_gives_what_the_checked_path_gives(desc, kind, monkeyp
     traj = build_test_trajectory(kin, TrajectoryConfig(), T)
     law = build_controller(ControllerConfig(kind=kind), kinematics=kin, period_s=T)
     rng = np.random.default_rng(4)
-    assert not CK.ct_prepare._can_compile
+    assert compiled.is_frozen(CK.ct_prepare)
     inputs: list[MeasuredState] = []
     for j, k in enumerate(rng.integers(0, traj.n_samples, 30)):
         th = traj.theta[k] + rng.normal(scale=0.01, size=9)
@@ -255,6 +298,6 @@ def test_compute_unchecked_gives_what_the_checked_path_gives(desc, kind, monkeyp
         return out
 
     unchecked = run()
-    monkeypatch.setattr(CK.ct_prepare, "_can_compile", True)  # as before compile_all: every input checked
+    _thaw(monkeypatch, CK.ct_prepare)  # as before compile_all: every input checked
     assert run() == unchecked
     assert len({r[1] for r in unchecked}) >= 2

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from hilgate import compiled
 from hilgate.compiled import f64
 from hilgate.errors import ConfigError
 from hilgate.machines.hybrid import control_kernels as CK
@@ -127,7 +128,7 @@ class ComputedTorqueController:
         p, Q, r = self._no_pose if pose is None else (pose.p, pose.Q, pose.r)
         work = self._work
         code = CK.CT_BAD_SHAPE
-        if not _ct_prepare._can_compile:  # compiled: numba checks the types, the kernel the sizes
+        if compiled.is_frozen(_ct_prepare):  # numba checks the types, the kernel the sizes
             try:
                 code = _ct_prepare(self._leg_params, self._platform_params, self.params, self._mode, measured.theta,
                                    measured.theta_dot, pose is not None, p, Q, r, trajectory.packed, k, work)

@@ -353,7 +353,7 @@ class HybridDescription:
         return Pose(np.array(self.home.position_m, dtype=float), np.eye(3), np.full(3, r))
 
 
-@dataclass
+@dataclass(slots=True)
 class Pose:
     """Platform pose (p, Q) and redundant parameters r (beta_i in rad for PA1, d_i in m for PA2/PA3)."""
 

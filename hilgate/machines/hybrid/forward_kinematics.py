@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hilgate import compiled
 from hilgate.compiled import f64
 from hilgate.machines.hybrid import kernels as K
 from hilgate.machines.hybrid.description import HybridDescription, Pose
@@ -20,7 +21,7 @@ from hilgate.machines.hybrid.leg_kinematics import LegKinematics
 from hilgate.machines.hybrid.platform_geometry import PlatformGeometry
 
 
-@dataclass
+@dataclass(slots=True)
 class FkResult:
     """Result of `HybridKinematics.forward`: the pose, whether it can be trusted, and why not."""
 
@@ -52,7 +53,8 @@ class ForwardKinematics:
         self._max_iter = desc.fk.max_iterations
         self._cond_limit = desc.fk.condition_limit
         self.r_accept = (lo - margin, hi + margin)
-        self.info = np.zeros(K.FK_INFO)
+        self.info = np.zeros(K.FK_INFO)  # fk_solve's
+        self._head = self.info[:2]  # its iterations and residual, read by one tolist()
 
     @property
     def r_accept(self) -> tuple[float, float]:
@@ -76,9 +78,20 @@ class ForwardKinematics:
         Never raises, never returns NaN: on failure ok is False, `reason` says why and `pose` is a copy of
         the guess (the home pose if the guess is not a finite pose).
         """
-        out = Pose(np.empty(3), np.empty((3, 3)), np.empty(3))
-        code, it, res, reason = self.forward_into(theta9, guess, out)
-        if code == K.FK_OK:
+        p, Q, r = _empty(3), _empty((3, 3)), _empty(3)
+        code = _FK_BAD_SHAPE
+        if compiled.is_frozen(_fk_solve):  # as forward_into, into the result's new arrays
+            try:
+                code = _fk_solve(self._legs.params, self._geometry.params, theta9, guess.p, guess.Q, guess.r, p, Q,
+                                 r, self.info)
+            except (AttributeError, TypeError):
+                code = _FK_BAD_SHAPE
+            if code == _FK_OK:
+                it, res = self._head.tolist()
+                return FkResult(True, Pose(p, Q, r), int(it), res, "")
+        out = Pose(p, Q, r)
+        code, it, res, reason = self._settle(code, theta9, guess, out)
+        if code == _FK_OK:
             return FkResult(True, out, it, res, "")
         return self._fail(guess, it, res, reason)
 
@@ -86,20 +99,29 @@ class ForwardKinematics:
                      ) -> tuple[int, int, float, str]:
         """`forward` writing the solution into out's arrays (float64, C-contiguous; they may be the guess's:
         they are written only on success). Returns (code, iterations, residual, reason): code K.FK_OK or a
-        failure, whose reason is worded here. Once the kernels are compiled (hilgate.compiled.compile_all) the
+        failure, whose reason is worded here. Once the kernels are compiled (hilgate.compiled.is_frozen) the
         arrays go to the kernel unchecked: numba rejects any type but its signature's (TypeError) and the kernel
-        any size but its own (FK_BAD_SHAPE); either sends them through the checks and conversions below."""
-        info = self.info
-        if not _fk_solve._can_compile:
+        any size but its own (FK_BAD_SHAPE); either sends them through the checks and conversions of `_settle`."""
+        code = _FK_BAD_SHAPE
+        if compiled.is_frozen(_fk_solve):
             try:
-                code = _fk_solve(self._legs.params, self._geometry.params, theta9, guess.p, guess.Q, guess.r,
-                                 out.p, out.Q, out.r, info)
+                code = _fk_solve(self._legs.params, self._geometry.params, theta9, guess.p, guess.Q, guess.r, out.p,
+                                 out.Q, out.r, self.info)
             except (AttributeError, TypeError):
-                code = K.FK_BAD_SHAPE
-            if code == K.FK_OK:
-                return code, int(info[0]), float(info[1]), ""
-            if code != K.FK_BAD_SHAPE:
-                return code, int(info[0]), float(info[1]), self.reason(code, info)
+                code = _FK_BAD_SHAPE
+            if code == _FK_OK:
+                it, res = self._head.tolist()
+                return _FK_OK, int(it), res, ""
+        return self._settle(code, theta9, guess, out)
+
+    def _settle(self, code: int, theta9: np.ndarray | list[float], guess: Pose, out: Pose
+                ) -> tuple[int, int, float, str]:
+        """forward_into's result after the unchecked call's code: a failure of the kernel worded; FK_BAD_SHAPE
+        (refused, or not made before the kernels are compiled) the inputs checked and converted, then the
+        kernel."""
+        info = self.info
+        if code != _FK_BAD_SHAPE:
+            return code, int(info[0]), float(info[1]), self.reason(code, info)
         th = theta9
         if not (type(th) is np.ndarray and th.dtype is F64 and th.shape == (9,) and th.flags.c_contiguous
                 and th.flags.writeable):
@@ -192,6 +214,8 @@ class ForwardKinematics:
 
 F64 = np.dtype(np.float64)
 _fk_solve = K.fk_solve
+_empty = np.empty
+_FK_OK, _FK_BAD_SHAPE = K.FK_OK, K.FK_BAD_SHAPE
 
 
 def _is_vec(x: object, n: int) -> bool:

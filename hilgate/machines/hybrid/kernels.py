@@ -364,7 +364,7 @@ def fk_solve(LEG, PLAT, th, gp, gQ, gr, p, Q, r, info):  # type: ignore[no-untyp
         total += th[j]
     if not math.isfinite(total):
         return FK_NOT_FINITE
-    work = np.empty(25)  # one allocation: the tips s (3, 3), sig and P (3, 2), the redundant parameters rr (3,)
+    work = np.empty(24)  # one allocation: the tips s (3, 3), sig and P (3, 2), the redundant parameters rr (3,)
     s = work[0:9].reshape((3, 3))
     leg_tips(LEG, th, s)
     ux, uy, uz = s[1, 0] - s[0, 0], s[1, 1] - s[0, 1], s[1, 2] - s[0, 2]

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from hilgate import compiled
 from hilgate.compiled import f64
 from hilgate.errors import KinematicsError
 from hilgate.machines.hybrid import kernels as K
@@ -47,6 +48,8 @@ from hilgate.machines.hybrid.rotations import (
 from hilgate.machines.hybrid.velocity_kinematics import PlatformJacobian, VelocityKinematics
 
 _ik_solve = K.ik_solve
+_IK_OK = K.IK_OK
+_empty = np.empty
 
 __all__ = ["FkResult", "HybridKinematics", "PlatformJacobian", "euler_zyx", "orientation_angle",
            "orientation_error", "rotation_about", "rotation_zyx"]
@@ -278,14 +281,14 @@ class HybridKinematics:
         """
         legs, geometry = self._legs, self._geometry
         info = self._ik_info
-        if not _ik_solve._can_compile:  # compiled (compile_all): numba checks the types, the kernel the shapes
-            theta = np.empty(9)
+        if compiled.is_frozen(_ik_solve):  # numba checks the types, the kernel the shapes
+            theta = _empty(9)
             try:
                 code = _ik_solve(legs.params, geometry.params, pose.p, pose.Q, pose.r, check_singularity is True,
                                  theta, info)
             except (AttributeError, TypeError):
                 code = K.IK_BAD_SHAPE
-            if code == K.IK_OK:
+            if code == _IK_OK:
                 return theta
             if code != K.IK_BAD_SHAPE:
                 raise KinematicsError(self.ik_failure(code, info, pose.p, pose.Q, pose.r))

@@ -3,7 +3,7 @@ owns the platform constants of one type (PA1: revolute redundant joints at b_i w
 sliders along t_i with normals n_i), the spherical joints for given redundant parameters in the platform
 frame and in the base frame, the redundant parameters of tips in the platform plane, the planar
 constraints' conditioning, and the platform's frames. The formulas are the compiled kernels of
-hilgate.machines.hybrid.kernels; `params` packs the constants for them (PLAT layout; repacked when a constant is
+hilgate.machines.hybrid.kernels; `params` packs the constants for them (PLAT layout; packed again when a constant is
 rebound).
 """
 
@@ -28,7 +28,7 @@ class PlatformGeometry:
     rotation column of the planar constraints dimensionless. Every method is a pure function of these.
     """
 
-    _params: np.ndarray | None = None
+    params: np.ndarray  # the constants in the kernels' PLAT layout (packed again when a constant is rebound)
 
     def __init__(self, plat: RevolutePlatform | PrismaticPlatform) -> None:
         self.revolute = plat.kind == "revolute"
@@ -64,36 +64,34 @@ class PlatformGeometry:
         self.n3 = [(float(r[0]), float(r[1]), float(r[2])) for r in self.n]
 
         self.fk_settings: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+        self._pack()
 
     def __setattr__(self, name: str, value: object) -> None:
         object.__setattr__(self, name, value)
-        if name != "_params":
-            object.__setattr__(self, "_params", None)
+        if name != "params" and "params" in self.__dict__:  # a constant rebound after construction
+            self._pack()
 
-    @property
-    def params(self) -> np.ndarray:
-        """The constants in the kernels' PLAT layout (packed again after a constant was rebound)."""
-        if self._params is None:
-            P = np.zeros(K.PLAT_SIZE)
-            P[K.REV] = float(self.revolute)
-            P[K.SCALE] = self.scale
-            P[K.B3:K.B3 + 9] = np.asarray(self.b, dtype=float).reshape(9)
-            P[K.ALPHA:K.ALPHA + 3] = self.alpha
-            if self.revolute:
-                P[K.LEN:K.LEN + 3] = self.lengths
-                P[K.INVLEN:K.INVLEN + 3] = self.inv_lengths
-                P[K.HALFLEN:K.HALFLEN + 3] = self.half_lengths
-            P[K.T3:K.T3 + 9] = np.asarray(self.t, dtype=float).reshape(9)
-            P[K.N3:K.N3 + 9] = np.asarray(self.n, dtype=float).reshape(9)
-            if not self.revolute:
-                P[K.NB:K.NB + 3] = np.einsum("ij,ij->i", np.asarray(self.n, dtype=float), np.asarray(self.b))
-            P[[K.TOL, K.MAXIT, K.CONDLIM, K.RACC_LO, K.RACC_HI]] = self.fk_settings
-            P[K.RLIM_LO], P[K.RLIM_HI] = self.redundancy_limits
-            object.__setattr__(self, "_params", P)
-            neutral = self.local_tips2([self.redundancy_neutral] * 3)
-            P[K.NEUT:K.NEUT + 6] = np.asarray(neutral).reshape(6)
-            return P
-        return self._params
+    def _pack(self) -> None:
+        """`params` from the constants: a new array (a copy's rebinding leaves the original's alone); a plain
+        attribute, so that the cycle's kernels read it without a property's call."""
+        P = np.zeros(K.PLAT_SIZE)
+        P[K.REV] = float(self.revolute)
+        P[K.SCALE] = self.scale
+        P[K.B3:K.B3 + 9] = np.asarray(self.b, dtype=float).reshape(9)
+        P[K.ALPHA:K.ALPHA + 3] = self.alpha
+        if self.revolute:
+            P[K.LEN:K.LEN + 3] = self.lengths
+            P[K.INVLEN:K.INVLEN + 3] = self.inv_lengths
+            P[K.HALFLEN:K.HALFLEN + 3] = self.half_lengths
+        P[K.T3:K.T3 + 9] = np.asarray(self.t, dtype=float).reshape(9)
+        P[K.N3:K.N3 + 9] = np.asarray(self.n, dtype=float).reshape(9)
+        if not self.revolute:
+            P[K.NB:K.NB + 3] = np.einsum("ij,ij->i", np.asarray(self.n, dtype=float), np.asarray(self.b))
+        P[[K.TOL, K.MAXIT, K.CONDLIM, K.RACC_LO, K.RACC_HI]] = self.fk_settings
+        P[K.RLIM_LO], P[K.RLIM_HI] = self.redundancy_limits
+        object.__setattr__(self, "params", P)
+        neutral = self.local_tips2([self.redundancy_neutral] * 3)  # reads the constants above, not NEUT
+        P[K.NEUT:K.NEUT + 6] = np.asarray(neutral).reshape(6)
 
     def platform_tips_local(self, r: np.ndarray) -> np.ndarray:
         """(3, 3) rows: the spherical joints in the platform frame for redundant parameters r (Table 1)."""

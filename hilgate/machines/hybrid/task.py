@@ -50,6 +50,7 @@ KERNEL_MODULES = ("hilgate.machines.hybrid.kernels", "hilgate.machines.hybrid.co
                   "hilgate.machines.hybrid.record_pack")
 _first_outside = K.first_outside
 _ct_cycle = CK.ct_cycle
+_ct_finish = CK.ct_finish
 _clock = time.perf_counter_ns
 _F64 = np.dtype(np.float64)
 _OK = TaskStatus()  # the status of every good cycle (the executive only reads it)
@@ -235,16 +236,16 @@ class HybridMotionTask(ReferenceTask):
     def step(self, k: int, now_s: float, position_rad: np.ndarray, velocity_rad_s: np.ndarray,
              torque_out: np.ndarray) -> TaskStatus:
         ct = self._ct
-        if ct is None:
+        if ct is None or not compiled.is_frozen(_ct_cycle):
             return self._step_general(k, now_s, position_rad, velocity_rad_s, torque_out)
         t0 = _clock()
-        try:  # the kernels are compiled (compile_all): numba checks the types, ct_cycle the sizes
+        try:  # numba checks the types, ct_cycle the sizes
             it = _ct_cycle(self.kin.leg_params, self.kin.platform_params, ct.params, self._limits, ct.mode,
                            position_rad, velocity_rad_s, self.reference.packed, k, self._state)
         except TypeError:
             it = CK.CY_BAD_SHAPE
         if it == CK.CY_BAD_SHAPE:
-            return self._step_general(k, now_s, position_rad, velocity_rad_s, torque_out)
+            return self._step_general(k, now_s, position_rad, velocity_rad_s, torque_out, refused=True)
         t1 = _clock()
         self.k_ref = k
         if it >= 0:
@@ -255,11 +256,13 @@ class HybridMotionTask(ReferenceTask):
             refused = self._refused(position_rad, torque_out, t0, t1)
             if refused is not None:
                 return refused
-        try:
-            n_sat = ct.finish_into(self._work, self._q15, self._a15, torque_out)
-        except TypeError:
-            n_sat = -2
-        if n_sat == -2:  # torque_out is not a float64 (9,) array: through our own
+        n_sat = -2
+        if compiled.is_frozen(_ct_finish):
+            try:
+                n_sat = ct.finish_into(self._work, self._q15, self._a15, torque_out)
+            except TypeError:
+                n_sat = -2
+        if n_sat == -2:  # torque_out is not a float64 (9,) array (or the kernel not frozen): through our own
             n_sat = ct.finish_into(self._work, self._q15, self._a15, self._tau)
             torque_out[:] = self._tau
         t2 = _clock()
@@ -320,11 +323,17 @@ class HybridMotionTask(ReferenceTask):
         return TaskStatus(False, "control", f"{res.status.value}: {res.reason}")
 
     def _step_general(self, k: int, now_s: float, position_rad: np.ndarray, velocity_rad_s: np.ndarray,
-                      torque_out: np.ndarray) -> TaskStatus:
-        """The cycle of any law and input: forward kinematics, limits, the law's `compute`."""
+                      torque_out: np.ndarray, *, refused: bool = False) -> TaskStatus:
+        """The cycle of any law and input: forward kinematics, limits, the law's `compute`. refused: the compiled
+        cycle refused these arrays (their types or sizes); the forward kinematics and the law then take them
+        converted once here (compiled.f64, when they convert to nine values), instead of each refusing them
+        again before converting them the same way (the limits still see them as given)."""
         t0 = time.perf_counter_ns()
+        theta, theta_dot = position_rad, velocity_rad_s
+        if refused:
+            theta, theta_dot = _nine(position_rad), _nine(velocity_rad_s)
         guess = self._guess
-        code, iterations, _res, reason = self.kin.forward_into(position_rad, guess, guess)
+        code, iterations, _res, reason = self.kin.forward_into(theta, guess, guess)
         t1 = time.perf_counter_ns()
         self.k_ref = k
         self.fk_iterations = iterations
@@ -344,7 +353,7 @@ class HybridMotionTask(ReferenceTask):
             n = int(np.argmax(bad)) if bad.any() else -1
         if n >= 0:
             return self._limit_status(n, position_rad)
-        measured = MeasuredState(position_rad, velocity_rad_s, self.pose_est)
+        measured = MeasuredState(theta, theta_dot, self.pose_est)
         res = self.controller.compute(now_s, measured, self.reference, k, self.ctrl_state)
         t2 = time.perf_counter_ns()
         self.timings_ns["fk"] = t1 - t0
@@ -356,6 +365,16 @@ class HybridMotionTask(ReferenceTask):
             return self._control_stop(res)
         torque_out[:] = res.torque_nm
         return _OK
+
+
+def _nine(x: object) -> Any:
+    """x as nine float64 values the kernels take (compiled.f64), or x itself when it is not that: the checks
+    downstream then word it as before."""
+    try:
+        a = compiled.f64(x)
+    except Exception:  # noqa: BLE001 - anything that does not convert goes on as given
+        return x
+    return a if a.shape == (9,) else x
 
 
 def _truncate(traj: JointTrajectory, n: int) -> JointTrajectory:
