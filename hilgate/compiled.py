@@ -11,7 +11,8 @@ machines (nopython, cached on disk, no fast-math, so that results are IEEE-exact
 GIL kept: a kernel of a few microseconds gains nothing from releasing it and would hand the cycle's thread to
 another one mid-cycle), their registry and signatures, `f64` (an argument as the kernels take it), `compile_all`
 (before the loop: at start-up; afterwards a call that matches no signature raises instead of compiling; what it
-loaded is frozen out of the cyclic garbage collector, gc.freeze) and
+loaded is frozen out of the cyclic garbage collector, gc.freeze), `is_frozen` (whether compile_all has frozen a
+kernel: its callers then hand it their arrays unchecked, numba refusing any other type) and
 `compilations` (signatures compiled or loaded so far: a test holds it constant across a run). It must not compile
 anything inside a cycle.
 """
