@@ -1,9 +1,10 @@
 """The hybrid motion task's compiled cycle: control_kernels.ct_cycle is kernels.fk_solve, kernels.first_outside
 and control_kernels.ct_prepare in one call (bit for bit, failures included, on every platform and law C1-C3);
 the task's cycle through it gives, cycle for cycle and bit for bit, what its general path (forward_into, the
-limits, the law's compute) gives, and the torques of the oracle law (tests/oracles, 1e-12); the forward and
-inverse kinematics with the kernels compiled (arrays handed to the kernel unchecked) give what their checked
-path gives, and word bad input as before."""
+limits, the law's compute) gives, and the torques of the oracle law (tests/oracles, 1e-12), arrays the compiled
+cycle refused converted once for the general path, which is the whole cycle while the kernels are not frozen
+(compiled.is_frozen); the forward and inverse kinematics with the kernels compiled (arrays handed to the kernel
+unchecked) give what their checked path gives, and word bad input as before."""
 
 from __future__ import annotations
 
