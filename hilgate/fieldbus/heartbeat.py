@@ -28,6 +28,10 @@ class HeartbeatWatch:
         self.monitored = list(monitored)
         self.last_s = [_NEVER] * n
         self.expired = np.zeros(n, dtype=bool)
+        self._expired = [False] * n  # `expired` as Python bools (read in `seen` without a numpy scalar)
+        # per node the time its heartbeat is late from: last + timeout while it is monitored and not expired, else
+        # inf; `next_deadline` is their minimum once armed (inf before)
+        self._deadline_s = [math.inf] * n
         self.armed = False
         self.arm_pending = False
         self.next_deadline = math.inf
@@ -38,15 +42,15 @@ class HeartbeatWatch:
 
     def seen(self, i: int, now_s: float) -> bool:
         """A heartbeat of node i at now_s; returns True when it had expired (it resumed)."""
-        before = self.last_s[i] + self.timeout_s[i]  # this node's deadline so far
         self.last_s[i] = now_s
-        resumed = bool(self.expired[i])
+        resumed = self._expired[i]
         if resumed:
+            self._expired[i] = False
             self.expired[i] = False
-        # the earliest deadline moves only if it was this node's, or this one came back or went earlier
-        after = now_s + self.timeout_s[i]
-        if self.armed and (resumed or before <= self.next_deadline or after < before):
-            self._update_deadline()
+        if self.monitored[i]:
+            self._deadline_s[i] = now_s + self.timeout_s[i]
+            if self.armed:
+                self.next_deadline = min(self._deadline_s)
         return resumed
 
     def due(self, now_s: float) -> bool:
@@ -55,26 +59,24 @@ class HeartbeatWatch:
 
     def check(self, now_s: float) -> list[int]:
         """Once per cycle (or when `due`): arms if requested; returns the nodes whose heartbeat just timed out."""
+        deadline_s = self._deadline_s
         if self.arm_pending:
             self.arm_pending = False
             self.armed = True
             self.last_s = [max(t, now_s) for t in self.last_s]
-            self._update_deadline()
+            for i, last in enumerate(self.last_s):
+                deadline_s[i] = last + self.timeout_s[i] if self.monitored[i] and not self._expired[i] else math.inf
+            self.next_deadline = min(deadline_s, default=math.inf)
         if not now_s > self.next_deadline:
             return []
         out = []
         for i, last in enumerate(self.last_s):
-            if not self.monitored[i] or self.expired[i]:
+            if not self.monitored[i] or self._expired[i]:
                 continue
             if now_s - last > self.timeout_s[i]:
+                self._expired[i] = True
                 self.expired[i] = True
+                deadline_s[i] = math.inf
                 out.append(i)
-        self._update_deadline()
+        self.next_deadline = min(deadline_s, default=math.inf)
         return out
-
-    def _update_deadline(self) -> None:
-        deadline = math.inf
-        for i, last in enumerate(self.last_s):
-            if self.monitored[i] and not self.expired[i]:
-                deadline = min(deadline, last + self.timeout_s[i])
-        self.next_deadline = deadline

@@ -171,6 +171,7 @@ class Master:
         self._grace_pending = False  # NMT start sent, no collect since (see Receiver.start_grace)
 
         self._sync_sends = [bus.send for bus in self.buses.values()]
+        self._sync_batches = [io.send_many for io in self._io.values()]  # SYNC and the master's heartbeat
         self._sync_data = sync_frame(None)
 
         # -- heartbeat consumer (per node) and producer ---------------------------------------------
@@ -179,6 +180,7 @@ class Master:
         self.heartbeat_expired = self.heartbeats.expired
         self._master_hb_next_s = -math.inf
         self._master_hb_data = heartbeat_frame(NmtState.OPERATIONAL)
+        self._master_hb_cob = heartbeat_cob_id(master_node_id)
         # -- receiving (frames to the image, the SDO inboxes, events) and SDO (configuration stage) ---
         self.rx = Receiver(nodes, self._io, self.image, self.ages, self.heartbeats, counters=self.counters,
                            event=self._event, classic_buses=[b for b in self.buses if b not in self.fd_buses])
@@ -395,6 +397,8 @@ class Master:
         """SYNC on every bus, then the master's heartbeat when due. False if not active or a send failed."""
         if self.lifecycle is not Lifecycle.ACTIVE:
             return False
+        if self.master_heartbeat_ms and now_s >= self._master_hb_next_s:
+            return self._send_sync_heartbeat(now_s)
         counters = self.counters
         ok = True
         sent = 0
@@ -407,20 +411,29 @@ class Master:
                 counters["send_errors"] += 1
                 ok = False
         counters["sync_tx"] += sent
-        if self.master_heartbeat_ms and now_s >= self._master_hb_next_s:
-            cob = heartbeat_cob_id(self.master_node_id)
-            for send in self._sync_sends:
-                try:
-                    send(Frame(cob, bytearray(self._master_hb_data)))
-                    sent += 1
-                    counters["heartbeat_tx"] += 1
-                except (can.CanError, OSError):
-                    counters["send_errors"] += 1
-                    ok = False
-            period = self.master_heartbeat_ms * 1e-3
-            nxt = self._master_hb_next_s + period
-            self._master_hb_next_s = nxt if nxt > now_s else now_s + period
         counters["frames_tx"] += sent
+        return ok
+
+    def _send_sync_heartbeat(self, now_s: float) -> bool:
+        """`send_sync` in a cycle whose master heartbeat is due: SYNC then the heartbeat, one batch per bus (a
+        failed batch counts both frames in `send_errors`)."""
+        counters = self.counters
+        ok = True
+        sent = 0
+        sync, beat, cob = self._sync_data, self._master_hb_data, self._master_hb_cob
+        for send_many in self._sync_batches:
+            try:
+                send_many([Frame(SYNC_COB_ID, bytearray(sync)), Frame(cob, bytearray(beat))])
+                sent += 1
+            except (can.CanError, OSError):
+                counters["send_errors"] += 2
+                ok = False
+        counters["sync_tx"] += sent
+        counters["heartbeat_tx"] += sent
+        counters["frames_tx"] += 2 * sent
+        period = self.master_heartbeat_ms * 1e-3
+        nxt = self._master_hb_next_s + period
+        self._master_hb_next_s = nxt if nxt > now_s else now_s + period
         return ok
 
     def collect(self, now_s: float) -> None:

@@ -268,3 +268,27 @@ def test_heartbeat_timeouts_match_a_per_node_model() -> None:
             assert master.heartbeat_expired.tolist() == expired
         got = [(e.node_id, e.now_s) for e in master.events if isinstance(e, HeartbeatTimeoutEvent)]
         assert got == want_events and len(want_events) >= 5
+
+
+@pytest.mark.parametrize("plain", [False, True], ids=["loopback", "virtual"])
+def test_master_heartbeat_follows_the_sync_on_each_bus_at_its_period(plain: bool) -> None:
+    """Every bus gets SYNC then the master's heartbeat (0x700 + its node id, state OPERATIONAL) when the
+    heartbeat is due, SYNC alone otherwise; a refused bus counts both frames as send errors."""
+    axes = [axis_spec(f"m{i}", i + 1, "b0" if i < 2 else "b1") for i in range(3)]
+    with started(axes, plain=plain) as (master, peers):
+        master.master_heartbeat_ms = 2  # every 4 cycles of 0.5 ms
+        seen: dict[str, list[list[tuple[int, bytes]]]] = {"b0": [], "b1": []}
+        before = master.counters["frames_tx"]  # (the NMT start)
+        for k in range(9):
+            assert master.send_sync(k * PERIOD) is True
+            for name, bus in peers.items():
+                seen[name].append([(cob, bytes(data)) for cob, data, _ in drain(bus)])
+        beat = [(0x080, b""), (0x77F, b"\x05")]
+        for name in seen:
+            assert seen[name] == [beat if k % 4 == 0 else [(0x080, b"")] for k in range(9)], name
+        assert master.counters["sync_tx"] == 18 and master.counters["heartbeat_tx"] == 6
+        assert master.counters["frames_tx"] - before == 24
+        master.buses["b0"].shutdown()
+        assert master.send_sync(12 * PERIOD) is False
+        assert master.counters["send_errors"] == 2 and master.counters["heartbeat_tx"] == 7
+        assert [(cob, bytes(data)) for cob, data, _ in drain(peers["b1"])] == beat
