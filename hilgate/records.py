@@ -80,7 +80,7 @@ class RecordWriter:
         self.batches_allocated = 0
         self.write_errors: list[str] = []
         hdr = {"format": RECORD_FORMAT, "version": RECORD_VERSION,
-               "fields": [[n, d, list(s)] for n, d, s in self.fields], "row_bytes": self.dtype.itemsize,
+               "fields": [[n, np.dtype(d).str, list(s)] for n, d, s in self.fields], "row_bytes": self.dtype.itemsize,
                "batch_rows": batch_rows}
         hdr.update(header or {})
         self.header = hdr

@@ -40,6 +40,22 @@ def test_round_trip(tmp_path: Path) -> None:
     assert rec.fields == ["cycle", "theta", "ok"]
 
 
+def test_header_types_name_their_byte_order_and_decode_without_numpy(tmp_path: Path) -> None:
+    """record.json's types are explicit (`<i8`, `<f8`, `|u1`): a reader that is not numpy (struct here) decodes
+    record.bin from the header alone, rows packed back to back."""
+    import struct
+
+    _write(tmp_path, 3, batch=10).close()
+    header = json.loads((tmp_path / "record.json").read_text())
+    assert [f[1] for f in header["fields"]] == ["<i8", "<f8", "|u1"]
+    codes = {"<i8": "q", "<f8": "d", "|u1": "B"}
+    fmt = "<" + "".join(f"{int(np.prod(shape))}{codes[t]}" for _, t, shape in header["fields"])
+    assert struct.calcsize(fmt) == header["row_bytes"]
+    rows = list(struct.iter_unpack(fmt, (tmp_path / "record.bin").read_bytes()))
+    assert [r[0] for r in rows] == [0, 1, 2] and rows[2][1:10] == tuple(np.arange(9) * 0.1 * 2)
+    assert [r[10] for r in rows] == [0, 1, 0]
+
+
 def test_batches_are_on_disk_before_close(tmp_path: Path) -> None:
     w = _write(tmp_path, 25, batch=10)
     # not closed: two full batches are written (by the writer thread, within a millisecond), the open one is not
