@@ -57,13 +57,14 @@ def export_run_mcap(run_dir: str | Path, *, out: str | Path | None = None, scene
     """Write the MCAP file of a run directory (sim, run, or `hilgate record`).
 
     Columns that a record lacks leave their channels out; a missing events.jsonl or frames.log leaves those
-    channels empty (the summary's faults stand in for a missing events.jsonl). The file is written beside
+    channels empty (the summary's faults stand in for a missing events.jsonl); `frames=False` leaves the
+    /can/frames channel out. The file is written beside
     and renamed into place when complete. Raises RunDirectoryError when there is no run record.
     """
     from mcap.writer import CompressionType, Writer
 
     from hilgate.scene import scene_for_run
-    from hilgate.viz_messages import RunEncoder
+    from hilgate.viz_messages import CAN_TOPIC, RunEncoder
 
     rd = RunDirectory.open(run_dir)
     if rd.header is None or not (rd.path / "record.bin").exists():
@@ -98,6 +99,8 @@ def export_run_mcap(run_dir: str | Path, *, out: str | Path | None = None, scene
         w.start(profile="", library="hilgate")
         ids: dict[str, int] = {}
         for spec in enc.channels():
+            if spec.topic == CAN_TOPIC and not frames:  # left out: no channel, not an empty one
+                continue
             sid = w.register_schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data)
             ids[spec.topic] = w.register_channel(topic=spec.topic, message_encoding=spec.message_encoding,
                                                  schema_id=sid)

@@ -219,3 +219,9 @@ def test_hilgate_mcap_exports_each_run_of_a_compare_directory(compare_dir: Path,
     with pytest.raises(RunDirectoryError, match="not a run directory"):
         args = p.parse_args(["mcap", str(compare_dir.parent)])
         args.func(args)
+
+
+def test_without_frames_the_can_channel_is_left_out_not_empty(hybrid_run: Path, tmp_path: Path) -> None:
+    m = read_mcap(export_run_mcap(hybrid_run, out=tmp_path / "no-frames.mcap", frames=False).path)
+    assert "/can/frames" not in m.schemas and "/can/frames" not in m.summary_counts
+    assert m.count("/joint_states") == len(load_run(hybrid_run).rows)
