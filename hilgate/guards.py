@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -62,9 +63,9 @@ class StoppingPointGuard:
     """An axis is stopped before its limit: its stopping point x + v (t_r + |v| / 2a) — the position after the
     reaction time `reaction_s` at the measured velocity plus the braking distance at `deceleration` — must
     stay inside [lo, hi]. With `lookahead_s` instead: the position extrapolated that far ahead (no braking
-    term). Plain floats: for a few axes a Python loop costs a fraction of numpy's per-call overhead.
-    `check(position, velocity)` returns the index of the first axis whose stopping point is outside (NaN
-    compares false: an axis without a position yet is not judged), or None."""
+    term). `check(position, velocity)` returns the index of the first axis whose stopping point is outside (NaN
+    compares false: an axis without a position yet is not judged), or None: one compiled call
+    (hilgate.guard_kernels.first_past_stop, compiled here before any cycle)."""
 
     def __init__(self, limits: np.ndarray, *, reaction_s: float, deceleration: float,
                  lookahead_s: float | None = None) -> None:
@@ -81,17 +82,22 @@ class StoppingPointGuard:
         self.deceleration = float(deceleration)
         self._lo: list[float] = lim[:, 0].tolist()
         self._hi: list[float] = lim[:, 1].tolist()
+        self._settings = np.concatenate(([self.reaction_s, 0.5 / self.deceleration], lim.ravel()))
+        from hilgate import compiled, guard_kernels  # numba: only when a run guards its axes
 
-    def check(self, position: np.ndarray, velocity: np.ndarray) -> int | None:
-        t_r = self.reaction_s
-        k = 0.5 / self.deceleration
-        los, his = self._lo, self._hi
-        pos = position.tolist()
-        for i, v in enumerate(velocity.tolist()):
-            stop = pos[i] + v * (t_r + (v if v > 0.0 else -v) * k)
-            if stop > his[i] or stop < los[i]:
-                return i
-        return None
+        compiled.compile_all(("hilgate.guard_kernels",))
+        self._first_past_stop = guard_kernels.first_past_stop
+        self._f64 = compiled.f64
+
+    def check(self, position: np.ndarray | Sequence[float], velocity: np.ndarray | Sequence[float]) -> int | None:
+        try:
+            i = self._first_past_stop(position, velocity, self._settings)
+        except TypeError:  # not float64 arrays (the master's are): converted
+            i = self._first_past_stop(self._f64(position), self._f64(velocity), self._settings)
+        if i == -2:
+            raise ValueError(f"limit guard of {len(self._lo)} axes given {len(position)} positions and "
+                             f"{len(velocity)} velocities")
+        return None if i < 0 else i
 
     def describe(self, i: int, position: float, velocity: float) -> str:
         lo, hi = self._lo[i], self._hi[i]

@@ -65,6 +65,8 @@ def test_the_gateway_of_hilgate_run_has_its_kernels_compiled_before_any_traffic(
         gw = build_gateway(rig, buses)
         task_modules = sys.modules[type(gw.task).__module__].KERNEL_MODULES
         wanted = {*task_modules, "hilgate.fieldbus.kernels"}
+        if gw.executive.limit_guard is not None or gw.executive.guards:  # the limit guards' own kernels
+            wanted.add("hilgate.guard_kernels")
         kernels = [k for k in compiled.REGISTRY if k.name.rpartition(".")[0] in wanted]
         assert {k.name.rpartition(".")[0] for k in kernels} == wanted
         for k in kernels:

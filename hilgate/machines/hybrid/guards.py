@@ -5,12 +5,15 @@ An executive guard (`hilgate.executive`, run inside the cycle after the task's s
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import numpy as np
 
+from hilgate import guard_kernels as GK
+from hilgate.compiled import compile_all, f64
 from hilgate.executive import TaskStatus
+
+_first_past_stop_of_rate = GK.first_past_stop_of_rate
 
 
 class WorkspaceGuard:
@@ -21,8 +24,8 @@ class WorkspaceGuard:
     (encoder quantisation makes a one-cycle difference noisy), t_r `reaction_s`, and a twice the largest
     acceleration of r in the planned test trajectory (at least the trajectory's own peak angular, PA1, or
     horizontal, PA2/PA3, acceleration), so that the planned motion itself, which stops short of the limits,
-    is never refused. Plain floats (three values: cheaper than numpy calls). Never raises; returns None (no
-    fault) or a TaskStatus.
+    is never refused. One compiled call a cycle (hilgate.guard_kernels.first_past_stop_of_rate, which keeps the
+    window's estimates in a ring). Never raises; returns None (no fault) or a TaskStatus.
     """
 
     def __init__(self, task: Any, limits: tuple[float, float], *, period_s: float, reaction_s: float,
@@ -30,7 +33,7 @@ class WorkspaceGuard:
         self.lo, self.hi = float(limits[0]), float(limits[1])
         self.task = task
         self.period_s = period_s
-        self.reaction_s = reaction_s
+        self.reaction_s = float(reaction_s)
         self.window = window
         r = np.asarray(task.test.r, dtype=float)
         acc = float(np.abs(np.diff(r, n=2, axis=0)).max()) / period_s**2 if len(r) > 2 else 0.0
@@ -38,29 +41,31 @@ class WorkspaceGuard:
         floor = traj.angular_peak_acceleration_rad_s2 if self.hi - self.lo > 0.2 else \
             traj.horizontal_peak_acceleration_m_s2
         self.deceleration = 2.0 * max(acc, float(floor))
-        self._k = 0.5 / self.deceleration
-        self._rate = 1.0 / (window * period_s)
-        self._hist: deque[list[float]] = deque(maxlen=window + 1)
+        n = r.shape[1] if r.ndim == 2 else 3  # (the platform's three)
+        self._ring = np.zeros((window + 1, n))  # the last window + 1 estimates (first_past_stop_of_rate)
+        self._state = np.zeros(GK.RATE_STATE)
+        self._state[[GK.RATE, GK.LOW, GK.HIGH, GK.W_T_R, GK.W_K]] = (1.0 / (window * period_s), self.lo, self.hi,
+                                                                     self.reaction_s, 0.5 / self.deceleration)
         self.trips = 0
+        compile_all(("hilgate.guard_kernels",))
 
     def __call__(self, now_s: float, position_rad: np.ndarray, velocity_rad_s: np.ndarray) -> Any:
         pose = self.task.pose_est
-        hist = self._hist
         if pose is None:
-            hist.clear()
+            self._state[GK.HELD] = 0.0  # the window starts again
             return None
-        r = pose.r.tolist()
-        hist.append(r)
-        if len(hist) <= self.window:
+        try:
+            i = _first_past_stop_of_rate(pose.r, self._ring, self._state)
+        except TypeError:  # not a float64 array (the task's estimate is one): converted
+            i = _first_past_stop_of_rate(f64(pose.r), self._ring, self._state)
+        if i == -1:
             return None
-        old = hist[0]
-        lo, hi, t_r, k, rate = self.lo, self.hi, self.reaction_s, self._k, self._rate
-        for i, x in enumerate(r):
-            v = (x - old[i]) * rate
-            stop = x + v * (t_r + (v if v > 0.0 else -v) * k)
-            if stop < lo or stop > hi:
-                self.trips += 1
-                return TaskStatus(False, "limits", f"platform redundant parameter {i + 1} at {x:.4g}, rate "
-                                  f"{v:.3g}/s cannot stop inside its limits [{lo:.4g}, {hi:.4g}] "
-                                  f"(reaction {t_r * 1000:.0f} ms, braking {self.deceleration:.3g}/s^2)")
-        return None
+        if i == -2:
+            return TaskStatus(False, "limits", f"platform redundant parameters: {len(pose.r)} values, the guard "
+                              f"watches {self._ring.shape[1]}")
+        x, v = float(self._state[GK.FOUND_X]), float(self._state[GK.FOUND_V])
+        self.trips += 1
+        lo, hi, t_r = self.lo, self.hi, self.reaction_s
+        return TaskStatus(False, "limits", f"platform redundant parameter {i + 1} at {x:.4g}, rate "
+                          f"{v:.3g}/s cannot stop inside its limits [{lo:.4g}, {hi:.4g}] "
+                          f"(reaction {t_r * 1000:.0f} ms, braking {self.deceleration:.3g}/s^2)")
