@@ -170,13 +170,13 @@ class HeartbeatConsumers:
             node, time_ms = (value >> 16) & 0xFF, value & 0xFFFF
             if value >> 24:
                 return SdoAbortCode.INVALID_VALUE  # bits 24-31 are reserved
-            if time_ms and not 1 <= node <= 127:
-                return SdoAbortCode.INVALID_VALUE
+            # CiA 301: an entry with time 0, or node 0 or above 127, is stored and not used (no consumer)
+            used = time_ms and 1 <= node <= 127
             for other in self._subs():
                 if other == sub:
                     continue
                 v = int(self._od.get(0x1016, other))
-                if time_ms and v & 0xFFFF and ((v >> 16) & 0xFF) == node:
+                if used and v & 0xFFFF and ((v >> 16) & 0xFF) == node:
                     return SdoAbortCode.GENERAL_PARAMETER_INCOMPATIBILITY  # one node monitored twice
             self._od.set(0x1016, sub, value)
             self.configure()

@@ -220,6 +220,28 @@ def test_two_consumer_entries_for_one_node_are_refused():
         rig.close()
 
 
+@pytest.mark.parametrize("node", [0, 128, 255])
+def test_a_consumer_entry_without_a_node_is_stored_and_not_used(node: int):
+    """CiA 301 0x1016: an entry whose node-ID is 0 or above 127 is not used (it is no error, and not a second
+    entry of another node); the master's own entry keeps watching."""
+    rig = enabled_rig(option=1)
+    try:
+        consume_master_heartbeat(rig, 10)
+        response = rig.sdo_write(1, 0x1016, 2, (node << 16) | 20, 4)
+        assert response == bytes.fromhex("60 16 10 02 00 00 00 00")
+        assert rig.drives[1].od.get(0x1016, 2) == (node << 16) | 20
+        heartbeat_at = rig.now_s
+        rig.send(0x700 + MASTER, b"\x05")
+        frames = []
+        while rig.now_s < heartbeat_at + 0.0105:  # the master's entry (10 ms) still watches
+            frames += rig.cycle({0x201: rpdo1(ENABLE, 0)})
+        assert (0x81, emcy(0x8130, 0x11)) in frames  # heartbeat lost: EMCY, then the 0x6007 reaction
+        response = rig.sdo_write(1, 0x1016, 2, 0x0100_0000 | (MASTER << 16) | 20, 4)
+        assert response == bytes.fromhex("80 16 10 02 30 00 09 06")  # reserved bits 24-31 set: refused
+    finally:
+        rig.close()
+
+
 @pytest.mark.parametrize(("command", "nmt"), [(0x02, NmtState.STOPPED), (0x82, NmtState.PRE_OPERATIONAL)])
 def test_nmt_stop_or_reset_communication_in_operation_enabled_applies_0x6007(command, nmt):
     rig = enabled_rig(option=2)
