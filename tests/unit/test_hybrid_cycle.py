@@ -195,6 +195,23 @@ def test_the_task_cycle_takes_the_general_path_for_other_arrays() -> None:
     assert a.ok and np.array_equal(out, tau_b)
 
 
+def test_a_nan_angle_stops_alike_whatever_array_holds_it() -> None:
+    """A NaN motor angle is outside its limits for the compiled cycle (first_outside) and for the general path's
+    check of an array the kernels do not take (a list, float32, strided): the same stop, the same words."""
+    ref = _task("ct-cartesian").reference
+    k = 30
+    pos = ref.theta[k].copy()
+    pos[4] = math.nan
+    outcomes = []
+    for make in (lambda x: x.copy(), list, lambda x: x.astype(np.float32), lambda x: np.repeat(x, 2)[::2]):
+        task = _task("ct-cartesian")
+        tau = np.zeros(9)
+        st = task.step(k, k * T, make(pos), ref.theta_dot[k].copy(), tau)
+        outcomes.append((st.ok, st.source, st.reason))
+    assert outcomes[0][:2] == (False, "limits") and "motor 2-2" in outcomes[0][2]
+    assert outcomes == [outcomes[0]] * 4
+
+
 def _not_again(x: object) -> Any:
     raise AssertionError(f"converted again: {type(x).__name__}")
 

@@ -348,8 +348,8 @@ class HybridMotionTask(ReferenceTask):
         n = _first_outside(position_rad, lim) if (type(position_rad) is np.ndarray and position_rad.dtype is _F64
                                                   and position_rad.flags.c_contiguous
                                                   and position_rad.flags.writeable) else -2
-        if n == -2:
-            bad = (position_rad < lim[:, 0]) | (position_rad > lim[:, 1])
+        if n == -2:  # as first_outside: a motor is inside only when lo <= x <= hi (NaN is outside)
+            bad = ~((position_rad >= lim[:, 0]) & (position_rad <= lim[:, 1]))
             n = int(np.argmax(bad)) if bad.any() else -1
         if n >= 0:
             return self._limit_status(n, position_rad)
