@@ -206,7 +206,7 @@ def test_a_nan_angle_stops_alike_whatever_array_holds_it() -> None:
     for make in (lambda x: x.copy(), list, lambda x: x.astype(np.float32), lambda x: np.repeat(x, 2)[::2]):
         task = _task("ct-cartesian")
         tau = np.zeros(9)
-        st = task.step(k, k * T, make(pos), ref.theta_dot[k].copy(), tau)
+        st = task.step(k, k * T, make(pos), ref.theta_dot[k].copy(), tau)  # type: ignore[arg-type]
         outcomes.append((st.ok, st.source, st.reason))
     assert outcomes[0][:2] == (False, "limits") and "motor 2-2" in outcomes[0][2]
     assert outcomes == [outcomes[0]] * 4
