@@ -80,8 +80,6 @@ class StoppingPointGuard:
         self.limits = lim
         self.reaction_s = float(reaction_s)
         self.deceleration = float(deceleration)
-        self._lo: list[float] = lim[:, 0].tolist()
-        self._hi: list[float] = lim[:, 1].tolist()
         self._settings = np.concatenate(([self.reaction_s, 0.5 / self.deceleration], lim.ravel()))
         from hilgate import compiled, guard_kernels  # numba: only when a run guards its axes
 
@@ -95,12 +93,12 @@ class StoppingPointGuard:
         except TypeError:  # not float64 arrays (the master's are): converted
             i = self._first_past_stop(self._f64(position), self._f64(velocity), self._settings)
         if i == -2:
-            raise ValueError(f"limit guard of {len(self._lo)} axes given {len(position)} positions and "
+            raise ValueError(f"limit guard of {len(self.limits)} axes given {len(position)} positions and "
                              f"{len(velocity)} velocities")
         return None if i < 0 else i
 
     def describe(self, i: int, position: float, velocity: float) -> str:
-        lo, hi = self._lo[i], self._hi[i]
+        lo, hi = self.limits[i].tolist()
         return (f"at {math.degrees(position):.2f} deg, {math.degrees(velocity):.1f} deg/s cannot stop inside its "
                 f"limits [{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg (reaction "
                 f"{self.reaction_s * 1000:.0f} ms, braking {self.deceleration:g} rad/s^2)")

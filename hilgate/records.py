@@ -393,18 +393,6 @@ class FrameLog:
             self._line_bound = max(self._line_bound, self._stamp_max + size + 1)
         return kind
 
-    @staticmethod
-    def _prefix(channel: str, can_id: int, fd: bool, brs: bool, esi: bool, extended: bool, error: bool) -> str:
-        """` channel ID#` as candump writes it: 3 hex digits for a standard id, 8 for an extended one; an error
-        frame's id is CAN_ERR_FLAG with its error class (a bus error when the frame names none, as python-can
-        writes and reads it); `##F` for CAN FD with F the flags nibble."""
-        if error:
-            return f" {channel} {CAN_ERR_FLAG | (can_id & 0x1FFF_FFFF or CAN_ERR_BUSERROR):08X}#"
-        ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
-        if fd:
-            return f" {channel} {ident}##{(1 if brs else 0) | (2 if esi else 0):X}"
-        return f" {channel} {ident}#"
-
     def flush(self) -> None:
         """Write every frame taken so far (one write)."""
         n = len(self._kinds)

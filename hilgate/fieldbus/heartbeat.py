@@ -55,7 +55,9 @@ class HeartbeatWatch:
 
     def due(self, now_s: float) -> bool:
         """False when `check(now_s)` has nothing to do: no arming requested and no deadline passed."""
-        return self.arm_pending or now_s > self.next_deadline
+        # >=: a node is late when now - last > timeout (in floats), which implies now >= fl(last + timeout), and
+        # can hold with equality (the sum rounded up): `>` would hide that timeout for a cycle
+        return self.arm_pending or now_s >= self.next_deadline
 
     def check(self, now_s: float) -> list[int]:
         """Once per cycle (or when `due`): arms if requested; returns the nodes whose heartbeat just timed out."""
@@ -67,7 +69,7 @@ class HeartbeatWatch:
             for i, last in enumerate(self.last_s):
                 deadline_s[i] = last + self.timeout_s[i] if self.monitored[i] and not self._expired[i] else math.inf
             self.next_deadline = min(deadline_s, default=math.inf)
-        if not now_s > self.next_deadline:
+        if not now_s >= self.next_deadline:
             return []
         out = []
         for i, last in enumerate(self.last_s):

@@ -170,7 +170,6 @@ class Master:
         self.tpdo_all_fresh = False  # every node's TPDOs came in the last collect (every tpdo_age_cycles 0)
         self._grace_pending = False  # NMT start sent, no collect since (see Receiver.start_grace)
 
-        self._sync_sends = [bus.send for bus in self.buses.values()]
         self._sync_batches = [io.send_many for io in self._io.values()]  # SYNC and the master's heartbeat
         self._sync_data = sync_frame(None)
 
@@ -394,46 +393,33 @@ class Master:
     # hot path (never raises)
     # =================================================================================================
     def send_sync(self, now_s: float) -> bool:
-        """SYNC on every bus, then the master's heartbeat when due. False if not active or a send failed."""
+        """SYNC on every bus, then the master's heartbeat when due, one batch per bus (a failed batch counts its
+        frames in `send_errors`). False if not active or a send failed."""
         if self.lifecycle is not Lifecycle.ACTIVE:
             return False
-        if self.master_heartbeat_ms and now_s >= self._master_hb_next_s:
-            return self._send_sync_heartbeat(now_s)
+        beat = bool(self.master_heartbeat_ms) and now_s >= self._master_hb_next_s
+        per_bus = 2 if beat else 1
         counters = self.counters
         ok = True
         sent = 0
-        data = self._sync_data
-        for send in self._sync_sends:
-            try:
-                send(Frame(SYNC_COB_ID, bytearray(data)))
-                sent += 1
-            except (can.CanError, OSError):
-                counters["send_errors"] += 1
-                ok = False
-        counters["sync_tx"] += sent
-        counters["frames_tx"] += sent
-        return ok
-
-    def _send_sync_heartbeat(self, now_s: float) -> bool:
-        """`send_sync` in a cycle whose master heartbeat is due: SYNC then the heartbeat, one batch per bus (a
-        failed batch counts both frames in `send_errors`)."""
-        counters = self.counters
-        ok = True
-        sent = 0
-        sync, beat, cob = self._sync_data, self._master_hb_data, self._master_hb_cob
+        sync, hb_data, hb_cob = self._sync_data, self._master_hb_data, self._master_hb_cob
         for send_many in self._sync_batches:
+            frames = [Frame(SYNC_COB_ID, bytearray(sync))]
+            if beat:
+                frames.append(Frame(hb_cob, bytearray(hb_data)))
             try:
-                send_many([Frame(SYNC_COB_ID, bytearray(sync)), Frame(cob, bytearray(beat))])
+                send_many(frames)
                 sent += 1
             except (can.CanError, OSError):
-                counters["send_errors"] += 2
+                counters["send_errors"] += per_bus
                 ok = False
         counters["sync_tx"] += sent
-        counters["heartbeat_tx"] += sent
-        counters["frames_tx"] += 2 * sent
-        period = self.master_heartbeat_ms * 1e-3
-        nxt = self._master_hb_next_s + period
-        self._master_hb_next_s = nxt if nxt > now_s else now_s + period
+        counters["frames_tx"] += per_bus * sent
+        if beat:
+            counters["heartbeat_tx"] += sent
+            period = self.master_heartbeat_ms * 1e-3
+            nxt = self._master_hb_next_s + period
+            self._master_hb_next_s = nxt if nxt > now_s else now_s + period
         return ok
 
     def collect(self, now_s: float) -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hilgate.fieldbus.heartbeat import HeartbeatWatch
@@ -48,6 +48,8 @@ _op = st.one_of(st.tuples(st.just("seen"), st.integers(0, 3), st.floats(0.0, 0.0
 
 
 @settings(max_examples=300, deadline=None)
+@example(timeouts=[0.02] * 4, monitored=[False, False, False, True],  # now - last > timeout at now == last + timeout
+         ops=[("seen", 0, 0.03125), ("arm", 0, 0.0), ("check", 0, 0.0), ("check", 0, 0.02)])
 @given(timeouts=st.lists(st.sampled_from([0.02, 0.03, 0.06]), min_size=4, max_size=4),
        monitored=st.lists(st.booleans(), min_size=4, max_size=4), ops=st.lists(_op, max_size=60))
 def test_heartbeat_watch_matches_the_consumer_model(timeouts: list[float], monitored: list[bool],

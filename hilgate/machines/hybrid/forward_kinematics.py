@@ -78,19 +78,8 @@ class ForwardKinematics:
         Never raises, never returns NaN: on failure ok is False, `reason` says why and `pose` is a copy of
         the guess (the home pose if the guess is not a finite pose).
         """
-        p, Q, r = _empty(3), _empty((3, 3)), _empty(3)
-        code = _FK_BAD_SHAPE
-        if compiled.is_frozen(_fk_solve):  # as forward_into, into the result's new arrays
-            try:
-                code = _fk_solve(self._legs.params, self._geometry.params, theta9, guess.p, guess.Q, guess.r, p, Q,
-                                 r, self.info)
-            except (AttributeError, TypeError):
-                code = _FK_BAD_SHAPE
-            if code == _FK_OK:
-                it, res = self._head.tolist()
-                return FkResult(True, Pose(p, Q, r), int(it), res, "")
-        out = Pose(p, Q, r)
-        code, it, res, reason = self._settle(code, theta9, guess, out)
+        out = Pose(_empty(3), _empty((3, 3)), _empty(3))
+        code, it, res, reason = self.forward_into(theta9, guess, out)
         if code == _FK_OK:
             return FkResult(True, out, it, res, "")
         return self._fail(guess, it, res, reason)

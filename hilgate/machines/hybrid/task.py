@@ -50,7 +50,6 @@ KERNEL_MODULES = ("hilgate.machines.hybrid.kernels", "hilgate.machines.hybrid.co
                   "hilgate.machines.hybrid.record_pack")
 _first_outside = K.first_outside
 _ct_cycle = CK.ct_cycle
-_ct_finish = CK.ct_finish
 _clock = time.perf_counter_ns
 _F64 = np.dtype(np.float64)
 _OK = TaskStatus()  # the status of every good cycle (the executive only reads it)
@@ -256,13 +255,11 @@ class HybridMotionTask(ReferenceTask):
             refused = self._refused(position_rad, torque_out, t0, t1)
             if refused is not None:
                 return refused
-        n_sat = -2
-        if compiled.is_frozen(_ct_finish):
-            try:
-                n_sat = ct.finish_into(self._work, self._q15, self._a15, torque_out)
-            except TypeError:
-                n_sat = -2
-        if n_sat == -2:  # torque_out is not a float64 (9,) array (or the kernel not frozen): through our own
+        try:  # (ct_finish is frozen with ct_cycle: the same compile_all of KERNEL_MODULES)
+            n_sat = ct.finish_into(self._work, self._q15, self._a15, torque_out)
+        except TypeError:
+            n_sat = -2
+        if n_sat == -2:  # torque_out is not a float64 (9,) array: through our own
             n_sat = ct.finish_into(self._work, self._q15, self._a15, self._tau)
             torque_out[:] = self._tau
         t2 = _clock()
