@@ -47,8 +47,9 @@ from hilgate.errors import ConfigError
 #   peak for the current/voltage-limit options. It ends at standstill (|omega| <= standstill_velocity_rad_s) or
 #   after brake_timeout_s, whichever comes first. Option 0 ("disable drive function") is torque off at once.
 # - 0x6007 abort connection option acts on loss of SYNC (EMCY 0x8100), loss of the master's heartbeat (EMCY
-#   0x8130), NMT stop and NMT reset communication, when the drive is in OPERATION ENABLED (where a lost command
-#   would leave torque on the motor). The loss EMCY is sent in every state. 1 = fault (transition 13),
+#   0x8130), an RPDO timeout (EMCY 0x8250), NMT stop and NMT reset communication, when the drive is in
+#   OPERATION ENABLED (where a lost command would leave torque on the motor). The loss EMCY is sent in every
+#   state. 1 = fault (transition 13),
 #   2 = disable voltage command (transition 9), 3 = quick stop command (transition 11).
 # - Controlword: evaluated on every write (SDO, or an RPDO applied on SYNC) - level-triggered, except fault
 #   reset (rising edge of bit 7). An RPDO is applied on a SYNC only if a new one came since the last SYNC.
@@ -63,8 +64,10 @@ from hilgate.errors import ConfigError
 # - SYNC counter: the project's EDS has no 0x1019, so a SYNC carries no data; one with a counter byte is not
 #   processed and is signalled (EMCY 0x8240, `drives.sync`). An EDS with 0x1019 = 2..240 makes the counter
 #   byte required and its value is ignored. SYNC start value 0x1800.6 is checked (0..240, fixed while the TPDO
-#   exists) and has no effect. SYNC window 0x1007 is only stored (the drive always answers at once). RPDO
-#   event timers (deadline monitoring) are not implemented.
+#   exists) and has no effect. SYNC window 0x1007 is only stored (the drive always answers at once).
+# - RPDO deadline monitoring: an RPDO with an event timer (0x1400+n sub-index 5, ms) that is not received for
+#   that time after its first reception has timed out (`drives.pdo_engine`): EMCY 0x8250 and the 0x6007
+#   reaction, as for a lost SYNC.
 
 _SUPPORTED_MODES = (0, MODE_CST)
 _OPERATION_ENABLED = DriveState.OPERATION_ENABLED

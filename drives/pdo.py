@@ -90,6 +90,10 @@ class PdoChannel:
     inhibit_until_s: float = -math.inf
     latched: FrameData | None = None  # RPDO: payload received, waiting for the next SYNC
     length_error: int = 0  # RPDO: the EMCY code of its length error while one is signalled (0x8210, 0x8220)
+    # RPDO deadline monitoring (event timer): when the next reception is due (inf: not armed, until the first
+    # reception after configuring or an NMT state change), and whether its timeout is being signalled (0x8250)
+    deadline_s: float = math.inf
+    timed_out: bool = False
 
     @property
     def synchronous(self) -> bool:

@@ -8,6 +8,16 @@ event-driven ones. It knows no device profile: the process values come through a
 What happens on SYNC is planned when the configuration changes, not looked up per frame: `plan()` keeps
 the TPDOs sent on every SYNC (type 1) as (COB-ID, packer) and the lone synchronous RPDO's latch in one
 attribute. It reads no clock, does not log, and never raises out of a handler for bad input.
+
+RPDO deadline monitoring (CiA-301 7.5.2.35, the event timer of an RPDO, 0x1400+n sub-index 5, ms; 0 = off):
+armed by the first reception of the RPDO after the timer was configured (or after an NMT state change, which
+disarms it); when no reception came for that time (the same rule as the heartbeat consumer's: a gap of the
+timer or more) the RPDO has timed out: EMCY 0x8250 (RPDO timeout) and the profile's reaction to a lost
+connection (a CiA-402 drive: its 0x6007 abort connection option, in OPERATION ENABLED), once for the node while
+any of its RPDOs is timed out. Monitoring restarts with the next reception, which clears the error (EMCY
+0x0000 when no other error stays active). The node checks `rpdo_deadline_s` (never later than the earliest
+armed deadline) on its tick; a reception moves its channel's deadline only, so an unmonitored RPDO costs
+nothing and a monitored one a few attribute stores.
 """
 
 from __future__ import annotations
@@ -106,6 +116,12 @@ class _Node(Protocol):
 
     def _rebuild_handlers(self) -> None: ...
 
+    def _refresh_next_event(self) -> None: ...
+
+    def _connection_lost(self, code: int, now_s: float) -> None: ...
+
+    def _connection_restored(self, code: int, now_s: float) -> None: ...
+
     @property
     def emcy(self) -> _Emcy: ...
 
@@ -130,7 +146,7 @@ class PdoEngine:
 
     __slots__ = (
         "_node", "_od", "_owner", "_writer_of", "_fused_apply", "rpdos", "tpdos", "sync_tpdos", "async_tpdos",
-        "every_sync", "on_sync", "latched", "lone", "pending",
+        "every_sync", "on_sync", "latched", "lone", "pending", "rpdo_deadline_s",
     )
 
     def __init__(self, node: _Node, process: ProcessBinding) -> None:
@@ -151,6 +167,7 @@ class PdoEngine:
         # `latched` (`lone` is that channel, None otherwise; chosen by `rebuild`).
         self.lone: PdoChannel | None = None
         self.pending: FrameData | None = None
+        self.rpdo_deadline_s = math.inf  # at most the earliest armed RPDO deadline (`check_deadlines` when due)
         self.on_sync = self._compile_on_sync(self.every_sync)  # see `plan`
 
     # ======================================================================================================
@@ -197,8 +214,10 @@ class PdoEngine:
         """A new NMT state: latched RPDOs are dropped; entering OPERATIONAL restarts the TPDOs' counting."""
         for ch in self.rpdos:
             ch.latched = None
+            ch.deadline_s = math.inf  # monitoring waits for the next reception
         self.latched.clear()
         self.pending = None
+        self.rpdo_deadline_s = math.inf
         if new is _OPERATIONAL:
             for ch in self.tpdos:
                 ch.sync_count = 0
@@ -296,6 +315,8 @@ class PdoEngine:
         counters = node.counters
         length = ch.length  # the frame's length on the bus (CAN FD: the mapped bytes padded)
         wrong_length = self._wrong_length
+        monitored = ch.event_timer_ms > 0  # (a write of the event timer makes the handler again)
+        received = self._received
         if ch is self.lone:
 
             def latch(data: FrameData, now_s: float) -> None:
@@ -307,6 +328,8 @@ class PdoEngine:
                     return  # too short: not processed
                 counters.rpdo_rx += 1
                 self.pending = data
+                if monitored:
+                    received(ch, now_s)
 
             return latch
 
@@ -318,6 +341,8 @@ class PdoEngine:
             if (len(data) != length or ch.length_error) and wrong_length(ch, len(data)):
                 return  # too short: not processed
             counters.rpdo_rx += 1
+            if monitored:
+                received(ch, now_s)
             if ch.transmission_type <= 240:
                 if ch.latched is None:
                     self.latched.append(ch)
@@ -327,6 +352,30 @@ class PdoEngine:
                 node._outputs()
 
         return handle
+
+    def _received(self, ch: PdoChannel, now_s: float) -> None:
+        """A monitored RPDO was received (and processed): its deadline moves on; one that had timed out is back."""
+        armed = ch.deadline_s != math.inf
+        ch.deadline_s = now_s + ch.event_timer_ms * 1e-3 - EPS_S
+        if ch.timed_out:
+            ch.timed_out = False
+            if not any(c.timed_out for c in self.rpdos):
+                self._node._connection_restored(EmcyCode.RPDO_TIMEOUT, now_s)
+        if not armed and ch.deadline_s < self.rpdo_deadline_s:
+            self.rpdo_deadline_s = ch.deadline_s
+            self._node._refresh_next_event()
+
+    def check_deadlines(self, now_s: float) -> None:
+        """Every monitored RPDO whose deadline has come: timed out (from the node's tick once `rpdo_deadline_s`
+        has come); the earliest deadline again."""
+        for ch in self.rpdos:
+            if now_s >= ch.deadline_s:
+                ch.deadline_s = math.inf
+                first = not any(c.timed_out for c in self.rpdos)
+                ch.timed_out = True
+                if first:
+                    self._node._connection_lost(EmcyCode.RPDO_TIMEOUT, now_s)
+        self.rpdo_deadline_s = min((ch.deadline_s for ch in self.rpdos), default=math.inf)
 
     def _wrong_length(self, ch: PdoChannel, n: int) -> bool:
         """An RPDO of `n` bytes on a channel that expects `ch.length` (or is signalling a length error): shorter
@@ -363,6 +412,8 @@ class PdoEngine:
         ch.inhibit_time_100us = int(od.get(comm, 3)) if (comm, 3) in od else 0
         ch.event_timer_ms = int(od.get(comm, 5)) if (comm, 5) in od else 0
         ch.sync_start_value = int(od.get(comm, 6)) if (comm, 6) in od else 0
+        ch.deadline_s = math.inf
+        ch.timed_out = False
         ch.latched = None
         if ch is self.lone:
             self.pending = None
@@ -477,6 +528,13 @@ class PdoEngine:
             elif sub == 5:
                 ch.event_timer_ms = value
                 ch.next_event_s = now_s + value * 1e-3 - EPS_S if value else math.inf
+                if ch.receive:  # deadline monitoring: armed again by the next reception
+                    ch.deadline_s = math.inf
+                    if not value and ch.timed_out:  # switched off: its timeout is no longer signalled
+                        ch.timed_out = False
+                        if not any(c.timed_out for c in self.rpdos):
+                            self._node._connection_restored(EmcyCode.RPDO_TIMEOUT, now_s)
+                    self._node._rebuild_handlers()
             else:
                 # SYNC start value: 0 or a SYNC counter value 1..240 (241..255 reserved), fixed while the TPDO
                 # exists, as the inhibit time (CiA-301 object 1800h; CANopenNode reads it the same way)

@@ -158,6 +158,7 @@ class EmcyCode(IntEnum):
     PDO_LENGTH = 0x8210  # PDO not processed due to length error
     PDO_LENGTH_EXCEEDED = 0x8220  # PDO length exceeded (processed: the mapped bytes are used)
     SYNC_LENGTH = 0x8240  # unexpected SYNC data length
+    RPDO_TIMEOUT = 0x8250  # an RPDO's event timer (deadline monitoring) elapsed without a reception
     DEVICE_SPECIFIC = 0xFF00
 
 

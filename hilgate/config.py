@@ -164,8 +164,12 @@ class DriveDefaults:
     quick_stop_option: int = param(2, doc="0x605A: 2 = quick-stop ramp then switch-on disabled", range=(0, 8))
     fault_reaction_option: int = param(0, doc="0x605E: 0 = torque off (coast), as a torque drive does",
                                        range=(0, 4))
-    abort_connection_option: int = param(3, doc="0x6007 on SYNC or heartbeat loss: 3 = quick stop",
-                                         range=(0, 3))
+    abort_connection_option: int = param(3, doc="0x6007 on SYNC or heartbeat loss, or an RPDO timeout: 3 = "
+                                         "quick stop", range=(0, 3))
+    rpdo_timeout_ms: int = param(0, doc="event timer of each drive's RPDOs (0x1400+n sub-index 5), their deadline "
+                                 "monitoring: a drive that receives no RPDO for this long signals EMCY 0x8250 "
+                                 "(RPDO timeout) and reacts per 0x6007; 0 = off (the drives still watch SYNC and "
+                                 "the master's heartbeat)", unit="ms", range=(0, 65535))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -543,6 +547,9 @@ def _check_cross(rig: Rig, src: str, *, enforce_budget: bool) -> None:
     if d.drive_watches_master_ms <= rig.master.heartbeat_ms:
         raise ConfigError(f"{src}: drive_defaults.drive_watches_master_ms (={d.drive_watches_master_ms}) must be "
                           f"longer than master.heartbeat_ms (={rig.master.heartbeat_ms}), the producer's period")
+    if d.rpdo_timeout_ms and d.rpdo_timeout_ms * 1e-3 <= rig.executive.period_s:
+        raise ConfigError(f"{src}: drive_defaults.rpdo_timeout_ms (={d.rpdo_timeout_ms}) must be 0 (off) or longer "
+                          f"than the cycle period ({rig.executive.period_s * 1e3:g} ms), or every drive times out")
     fd_needed = max(rig.pdo.payload_bytes("rpdo") + rig.pdo.payload_bytes("tpdo")) > 8
     for b in rig.buses:
         if fd_needed and not b.fd:

@@ -89,6 +89,8 @@ class AxisSpec:
     heartbeat_timeout_ms: the master's consumer timeout for this node's heartbeat.
     quick_stop_option / fault_reaction_option / abort_connection_option: 0x605A / 0x605E / 0x6007.
     extra_sdo: (index, subindex, size in bytes 1/2/4, value) written (and read back) at configuration.
+    rpdo_timeout_ms: the event timer of each RPDO (0x1400+n sub-index 5: the drive's deadline monitoring of its
+    RPDOs, EMCY 0x8250 on a timeout); 0 = off.
     """
 
     name: str
@@ -105,6 +107,7 @@ class AxisSpec:
     fault_reaction_option: int
     abort_connection_option: int
     extra_sdo: tuple[tuple[int, int, int, int], ...] = ()
+    rpdo_timeout_ms: int = 0
 
 
 def _fail(axis: AxisSpec, what: str) -> ConfigError:
@@ -168,6 +171,8 @@ def validate_axes(axes: Sequence[AxisSpec], *, bus_names: Sequence[str], fd_buse
                 f"heartbeat_timeout_ms (={axis.heartbeat_timeout_ms}) must exceed heartbeat_producer_ms "
                 f"(={axis.heartbeat_producer_ms})",
             )
+        if not 0 <= axis.rpdo_timeout_ms <= 0xFFFF:
+            raise _fail(axis, f"rpdo_timeout_ms (={axis.rpdo_timeout_ms}) must be in [0...65535]")
         for name in ("quick_stop_option", "fault_reaction_option", "abort_connection_option"):
             value = getattr(axis, name)
             if not -0x8000 <= value <= 0x7FFF:

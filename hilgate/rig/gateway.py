@@ -44,7 +44,7 @@ def axis_specs(rig: Rig) -> list[AxisSpec]:
                      counts_per_turn=d.counts_per_turn, heartbeat_producer_ms=d.heartbeat_producer_ms,
                      heartbeat_timeout_ms=d.heartbeat_timeout_ms, quick_stop_option=d.quick_stop_option,
                      fault_reaction_option=d.fault_reaction_option,
-                     abort_connection_option=d.abort_connection_option)
+                     abort_connection_option=d.abort_connection_option, rpdo_timeout_ms=d.rpdo_timeout_ms)
             for a in rig.axes]
 
 

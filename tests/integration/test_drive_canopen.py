@@ -118,3 +118,30 @@ def test_canopen_402_fault_reset_after_an_injected_fault(peer):
     node.reset_from_fault()
     assert node.state == "OPERATION ENABLED"
     assert wait_until(lambda: 0x0000 in emcys)
+
+
+def test_canopen_rpdo_event_timer_is_deadline_monitoring(peer):
+    """RPDO1's event timer written by canopen's PDO configuration: once RPDOs stop for that long, the drive
+    signals EMCY 0x8250 (RPDO timeout) and reacts per 0x6007 (1: fault); the next RPDO clears the error."""
+    node = BaseNode402(NODE, str(DEFAULT_EDS_PATH))
+    peer.network.add_node(node)
+    reset_and_wait_for_bootup(node)
+    node.rpdo.read()
+    node.rpdo[1].trans_type = 255
+    node.rpdo[1].event_timer = 100  # ms
+    node.rpdo[1].save()
+    assert peer.drive.od.get(0x1400, 5) == 100
+    node.sdo[0x6007].raw = 1
+    node.setup_402_state_machine(read_pdos=True)
+    peer.network.sync.start(SYNC_PERIOD_S)
+    node.nmt.state = "OPERATIONAL"
+    emcys: list[int] = []
+    node.emcy.add_callback(lambda err: emcys.append(err.code))
+    node.state = "OPERATION ENABLED"  # (canopen sends each controlword in the asynchronous RPDO)
+    assert peer.drive.state is DriveState.OPERATION_ENABLED
+    assert wait_until(lambda: 0x8250 in emcys)  # no RPDO after the last controlword
+    assert wait_until(lambda: node.state == "FAULT")  # (canopen's view: the statusword of its TPDO)
+    assert peer.drive.state is DriveState.FAULT
+    assert node.sdo[0x603F].raw == 0x8250
+    node.reset_from_fault()  # the controlwords are RPDOs again: the timeout is over
+    assert wait_until(lambda: 0x0000 in emcys)

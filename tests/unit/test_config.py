@@ -95,6 +95,22 @@ def test_heartbeat_consumer_shorter_than_producer(tmp_path: Path) -> None:
         load_rig(p)
 
 
+def test_rpdo_timeout_must_be_off_or_longer_than_the_period(tmp_path: Path) -> None:
+    for bad in (1, 70000):  # 1 ms against the 0.5 ms period is fine; 70000 is not a UNSIGNED16
+        p = _variant(tmp_path, "abort_connection_option = 3", f"abort_connection_option = 3\nrpdo_timeout_ms = {bad}")
+        if bad == 1:
+            assert load_rig(p).drive_defaults.rpdo_timeout_ms == 1
+        else:
+            with pytest.raises(ConfigError, match="rpdo_timeout_ms"):
+                load_rig(p)
+    p = _variant(tmp_path, "rate_hz = 2000", "rate_hz = 500")
+    p.write_text(p.read_text().replace("abort_connection_option = 3", "abort_connection_option = 3\nrpdo_timeout_ms = 2"))
+    with pytest.raises(ConfigError, match=r"rpdo_timeout_ms \(=2\) must be 0 \(off\) or longer than the cycle period "
+                       r"\(2 ms\)"):
+        load_rig(p)
+    assert load_rig(_variant(tmp_path, "rate_hz = 2000", "rate_hz = 2000")).drive_defaults.rpdo_timeout_ms == 0
+
+
 def test_fd_pdo_on_classic_bus_refused(tmp_path: Path) -> None:
     p = _variant(tmp_path, "fd = true", "fd = false")
     with pytest.raises(ConfigError, match="bus 'leg1' is classic CAN but a PDO is longer than 8 bytes"):

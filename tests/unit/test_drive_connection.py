@@ -266,3 +266,115 @@ def test_no_reaction_outside_operation_enabled():
         frames = silent_cycles(rig, 4)
         assert (0x81, emcy(0x8100, 0x11)) in frames  # the loss is reported...
         assert rig.drives[1].state is DriveState.READY_TO_SWITCH_ON  # ...but nothing to stop
+
+
+# -- RPDO deadline monitoring: the event timer of RPDO1 (0x1400 sub-index 5, ms) -------------------------------
+def set_rpdo_timer(rig: DriveRig, time_ms: int) -> None:
+    response = rig.sdo_write(1, 0x1400, 5, time_ms, 2)
+    assert response is not None and response[0] == 0x60, response
+
+
+def sync_only_cycles(rig: DriveRig, n: int) -> list[tuple[int, bytes]]:
+    """SYNC goes on, no RPDO (the master's controller stalled)."""
+    frames: list[tuple[int, bytes]] = []
+    for _ in range(n):
+        frames += rig.cycle()
+    return frames
+
+
+def emcy_codes(frames: list[tuple[int, bytes]]) -> list[int]:
+    return [struct.unpack_from("<H", d)[0] for c, d in frames if c == 0x81]
+
+
+@pytest.mark.parametrize(
+    ("option", "state"),
+    [(0, DriveState.OPERATION_ENABLED), (1, DriveState.FAULT), (2, DriveState.SWITCH_ON_DISABLED),
+     (3, DriveState.QUICK_STOP_ACTIVE)],
+)
+def test_rpdo_timeout_after_its_event_timer_reacts_per_0x6007(option, state):
+    rig = enabled_rig(option=option)
+    try:
+        d = rig.drives[1]
+        d.od.set(0x605E, 0, 0)  # fault reaction: torque off, straight to FAULT
+        d.od.set(0x605A, 0, 6)  # quick stop: stay in QUICK STOP ACTIVE
+        set_rpdo_timer(rig, 5)
+        assert emcy_codes(sync_only_cycles(rig, 20)) == []  # not armed: no RPDO since the timer was set
+        rig.cycle({0x201: rpdo1(ENABLE, 400)})  # armed by this reception
+        assert emcy_codes(sync_only_cycles(rig, 9)) == []  # 4.5 ms without an RPDO
+        frames = rig.cycle()  # 5 ms
+        assert (0x81, emcy(0x8250, 0x11)) in frames  # generic + communication
+        assert d.state is state
+        if option == 1:
+            assert d.od.get(0x603F, 0) == 0x8250
+        assert emcy_codes(sync_only_cycles(rig, 30)) == []  # signalled once
+    finally:
+        rig.close()
+
+
+def test_rpdos_within_the_event_timer_never_time_out():
+    rig = enabled_rig(option=1)
+    try:
+        set_rpdo_timer(rig, 1)  # two periods
+        frames = []
+        for k in range(200):
+            frames += rig.cycle({0x201: rpdo1(ENABLE, 400)} if k % 2 == 0 else None)  # every other cycle: 1 ms gaps
+        # a gap of the timer itself is a timeout (as the heartbeat consumer's): every other cycle is too rare
+        assert emcy_codes(frames)[:1] == [0x8250]
+    finally:
+        rig.close()
+    rig = enabled_rig(option=1)
+    try:
+        set_rpdo_timer(rig, 1)
+        frames = []
+        for _ in range(200):
+            frames += rig.cycle({0x201: rpdo1(ENABLE, 400)})
+        assert emcy_codes(frames) == []
+        assert rig.drives[1].state is DriveState.OPERATION_ENABLED
+    finally:
+        rig.close()
+
+
+def test_rpdo_back_clears_the_timeout_and_monitoring_goes_on():
+    rig = enabled_rig(option=0)
+    try:
+        set_rpdo_timer(rig, 2)
+        rig.cycle({0x201: rpdo1(ENABLE, 400)})
+        assert emcy_codes(sync_only_cycles(rig, 4)) == [0x8250]
+        d = rig.drives[1]
+        assert d.od.get(0x1001, 0) == 0x11
+        frames = rig.cycle({0x201: rpdo1(ENABLE, 400)})
+        assert (0x81, emcy(0x0000, 0x00)) in frames  # RPDO back: error reset
+        assert d.od.get(0x1001, 0) == 0
+        assert d.od.get(0x1003, 1) == 0x8250
+        assert emcy_codes(sync_only_cycles(rig, 3)) == []
+        assert emcy_codes(sync_only_cycles(rig, 1)) == [0x8250]  # 2 ms after the last one: again
+    finally:
+        rig.close()
+
+
+def test_rpdo_timer_zero_switches_monitoring_off_and_clears_its_error():
+    rig = enabled_rig(option=0)
+    try:
+        set_rpdo_timer(rig, 2)
+        rig.cycle({0x201: rpdo1(ENABLE, 400)})
+        assert emcy_codes(sync_only_cycles(rig, 4)) == [0x8250]
+        set_rpdo_timer(rig, 0)
+        assert rig.drives[1].od.get(0x1001, 0) == 0
+        rig.cycle({0x201: rpdo1(ENABLE, 400)})
+        assert emcy_codes(sync_only_cycles(rig, 40)) == []
+    finally:
+        rig.close()
+
+
+def test_an_nmt_state_change_disarms_rpdo_monitoring_until_the_next_reception():
+    rig = enabled_rig(option=0)
+    try:
+        set_rpdo_timer(rig, 2)
+        rig.cycle({0x201: rpdo1(ENABLE, 400)})
+        rig.nmt(0x80, 1)  # pre-operational: no PDO
+        rig.nmt(0x01, 1)
+        assert emcy_codes(sync_only_cycles(rig, 20)) == []
+        rig.cycle({0x201: rpdo1(ENABLE, 400)})
+        assert emcy_codes(sync_only_cycles(rig, 4)) == [0x8250]
+    finally:
+        rig.close()
