@@ -15,7 +15,7 @@ from hilgate.config import LOCKSTEP_TIMEOUT_S
 from hilgate.errors import ConfigError, HilgateError, OverrideError
 from hilgate.paths import CONFIG_DIR, prepare_out_dir
 from hilgate.records import claim_run_dir
-from hilgate.signals import EXIT_INTERRUPTED
+from hilgate.signals import EXIT_INTERRUPTED, exit_status_of
 
 if TYPE_CHECKING:
     from hilgate.rig.sim import RunProgress
@@ -96,7 +96,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if summary["outcome"] == "interrupted":
         print(f"interrupted by {summary['stop_reason']}: the drives were quick-stopped, disabled and stopped "
               f"(clean: {summary['shutdown_clean']}); the run's files cover it up to there")
-        return EXIT_INTERRUPTED
+        return exit_status_of(summary["stop_reason"])
     return 0 if not summary["faults"] else 3
 
 

@@ -15,6 +15,16 @@ EXIT_INTERRUPTED = 130  # as a shell reports a command ended by Ctrl-C (SIGINT)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)  # each one a request to stop cleanly
 
 
+def exit_status_of(name: str | None) -> int:
+    """The exit status of a command stopped by the signal `name` (as `signal_name` gives it): 128 + its number,
+    as a shell reports a command ended by that signal (130 SIGINT, 143 SIGTERM, 129 SIGHUP); EXIT_INTERRUPTED for
+    a name that is no signal's."""
+    try:
+        return 128 + signal.Signals[name].value if name is not None else EXIT_INTERRUPTED
+    except KeyError:
+        return EXIT_INTERRUPTED
+
+
 def signal_name(signum: int) -> str:
     try:
         return signal.Signals(signum).name

@@ -213,6 +213,17 @@ def test_a_run_says_what_it_wrote_and_names_its_phase_codes(tmp_path: Path,
     assert {"enabling", "running", "stopping"} <= names
 
 
+def test_exit_status_of_a_stop_signal_is_the_shells() -> None:
+    import signal
+
+    from hilgate.signals import exit_status_of, signal_name
+
+    assert exit_status_of(signal_name(signal.SIGINT)) == 130
+    assert exit_status_of(signal_name(signal.SIGTERM)) == 143
+    assert exit_status_of(signal_name(signal.SIGHUP)) == 129
+    assert exit_status_of("not a signal") == 130 and exit_status_of(None) == 130
+
+
 def test_ctrl_c_stops_a_sim_cleanly_and_leaves_an_interrupted_summary(tmp_path: Path) -> None:
     import json
     import os

@@ -104,7 +104,8 @@ def test_rpdo_timeout_must_be_off_or_longer_than_the_period(tmp_path: Path) -> N
             with pytest.raises(ConfigError, match="rpdo_timeout_ms"):
                 load_rig(p)
     p = _variant(tmp_path, "rate_hz = 2000", "rate_hz = 500")
-    p.write_text(p.read_text().replace("abort_connection_option = 3", "abort_connection_option = 3\nrpdo_timeout_ms = 2"))
+    p.write_text(p.read_text().replace("abort_connection_option = 3",
+                                       "abort_connection_option = 3\nrpdo_timeout_ms = 2"))
     with pytest.raises(ConfigError, match=r"rpdo_timeout_ms \(=2\) must be 0 \(off\) or longer than the cycle period "
                        r"\(2 ms\)"):
         load_rig(p)
