@@ -88,13 +88,13 @@ def _configure_one(
     assert isinstance(current, int)
     if not current & COB_ID_INVALID_BIT and current & 0x1FFF_FFFF != cob_id:
         write_cob(current | COB_ID_INVALID_BIT)
-    write_cob(cob_id | COB_ID_INVALID_BIT)
+    write_cob(cob_id | COB_ID_INVALID_BIT | COB_ID_NO_RTR_BIT)
     write_checked(sdo, waiter, comm_index, 2, transmission_type, DataType.UNSIGNED8)
     write_checked(sdo, waiter, map_index, 0, 0, DataType.UNSIGNED8)
     for i, entry in enumerate(entries, start=1):
         write_checked(sdo, waiter, map_index, i, entry.mapping_value, DataType.UNSIGNED32)
     write_checked(sdo, waiter, map_index, 0, len(entries), DataType.UNSIGNED8)
-    write_cob(cob_id)
+    write_cob(cob_id | COB_ID_NO_RTR_BIT)
 
 
 def _disable_one(sdo: SdoClient, waiter: Waiter, comm_index: int) -> None:
@@ -122,9 +122,11 @@ def configure_pdos(
     """Map RPDO1..n (0x1400/0x1600) and TPDO1..n (0x1800/0x1A00) of one node, with read-back.
 
     PDO k gets its predefined-connection-set COB-ID (RPDOk 0x100 + 0x100 k + node, TPDOk 0x080 + 0x100 k
-    + node). With `disable_unused`, PDOs n+1..4 that exist on the drive are made invalid so that none
-    of the drive's default PDOs reaches the bus. Raises ConfigurationCheckError, SdoAbortedError,
-    HilgateTimeoutError, TransportError.
+    + node), written with bit 30 set: no RTR allowed on the PDO (the gateway never requests a PDO with a remote
+    frame; some devices take no other value, and CiA 301 leaves the bit to the device for an RPDO); the read-back
+    ignores that bit, which a device may report either way. With `disable_unused`, PDOs n+1..4 that exist on
+    the drive are made invalid so that none of the drive's default PDOs reaches the bus. Raises
+    ConfigurationCheckError, SdoAbortedError, HilgateTimeoutError, TransportError.
     """
     node = sdo.node_id
     for kind, maps, comm_base, map_base, cob_of in (

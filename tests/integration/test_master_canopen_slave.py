@@ -72,7 +72,7 @@ def test_the_master_boots_and_configures_a_canopen_slave(network_and_bus):
     for comm, mapping, cob_id, entries in ((0x1400, 0x1600, 0x205, [0x6040_0010, 0x6071_0010]),
                                            (0x1800, 0x1A00, 0x185, [0x6041_0010, 0x6064_0020]),
                                            (0x1801, 0x1A01, 0x285, [0x606C_0020, 0x6077_0010])):
-        assert u32(stored(comm, 1)) & 0xBFFF_FFFF == cob_id  # valid (bit 31 clear; bit 30 the master's choice)
+        assert u32(stored(comm, 1)) == 0x4000_0000 | cob_id  # valid (bit 31 clear), no RTR (bit 30 set)
         assert stored(comm, 2) == b"\x01"  # synchronous, every SYNC
         assert stored(mapping, 0) == bytes((len(entries),))
         assert [u32(stored(mapping, s)) for s in range(1, len(entries) + 1)] == entries

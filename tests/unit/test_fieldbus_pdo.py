@@ -75,13 +75,13 @@ def test_configure_order_and_read_back(server: Server) -> None:
     configure_pdos(server.client, server.waiter, rpdos=DEFAULT_RPDOS, tpdos=DEFAULT_TPDOS_CLASSIC)
     writes = [(i, s, v) for kind, i, s, v in server.log if kind == "W"]
     rpdo1 = [
-        (0x1400, 1, 0x8000_0205),  # COB-ID invalid
+        (0x1400, 1, 0xC000_0205),  # COB-ID invalid (bit 30: no RTR)
         (0x1400, 2, 1),  # synchronous, every SYNC
         (0x1600, 0, 0),  # mapping count 0
         (0x1600, 1, 0x6040_0010),
         (0x1600, 2, 0x6071_0010),
         (0x1600, 0, 2),
-        (0x1400, 1, 0x0000_0205),  # valid
+        (0x1400, 1, 0x4000_0205),  # valid
     ]
     assert writes[: len(rpdo1)] == rpdo1
     # every write is read back right after
@@ -89,18 +89,18 @@ def test_configure_order_and_read_back(server: Server) -> None:
         if kind == "W":
             assert server.log[n + 1][:3] == ("R", i, s)
     tpdo2 = [
-        (0x1801, 1, 0x8000_0285),
+        (0x1801, 1, 0xC000_0285),
         (0x1801, 2, 1),
         (0x1A01, 0, 0),
         (0x1A01, 1, 0x606C_0020),
         (0x1A01, 2, 0x6077_0010),
         (0x1A01, 0, 2),
-        (0x1801, 1, 0x0000_0285),
+        (0x1801, 1, 0x4000_0285),
     ]
     i = writes.index(tpdo2[0])
     assert writes[i : i + len(tpdo2)] == tpdo2
     node = server.node
-    assert stored(node, 0x1800, 1) == 0x185 and stored(node, 0x1A00, 0) == 2
+    assert stored(node, 0x1800, 1) == 0x4000_0185 and stored(node, 0x1A00, 0) == 2
     assert stored(node, 0x1A00, 1) == 0x6041_0010 and stored(node, 0x1A00, 2) == 0x6064_0020
     # unused PDOs (RPDO2..4, TPDO3..4) stay or are made invalid
     for index in (0x1401, 0x1402, 0x1403, 0x1802, 0x1803):
@@ -120,8 +120,8 @@ def test_changing_a_valid_cob_id_invalidates_first(server: Server) -> None:
     node.set_data(0x1400, 1, struct.pack("<I", 0x333))  # valid, but not the id we want
     configure_pdos(server.client, server.waiter, rpdos=DEFAULT_RPDOS, tpdos=DEFAULT_TPDOS_CLASSIC)
     writes = [(i, s, v) for kind, i, s, v in server.log if kind == "W"]
-    assert writes[:2] == [(0x1400, 1, 0x8000_0333), (0x1400, 1, 0x8000_0205)]
-    assert stored(node, 0x1400, 1) == 0x205
+    assert writes[:2] == [(0x1400, 1, 0x8000_0333), (0x1400, 1, 0xC000_0205)]
+    assert stored(node, 0x1400, 1) == 0x4000_0205
 
 
 @pytest.mark.parametrize("server", [1], indirect=True)
