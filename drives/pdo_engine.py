@@ -9,15 +9,7 @@ What happens on SYNC is planned when the configuration changes, not looked up pe
 the TPDOs sent on every SYNC (type 1) as (COB-ID, packer) and the lone synchronous RPDO's latch in one
 attribute. It reads no clock, does not log, and never raises out of a handler for bad input.
 
-RPDO deadline monitoring (CiA-301 7.5.2.35, the event timer of an RPDO, 0x1400+n sub-index 5, ms; 0 = off):
-armed by the first reception of the RPDO after the timer was configured (or after an NMT state change, which
-disarms it); when no reception came for that time (the same rule as the heartbeat consumer's: a gap of the
-timer or more) the RPDO has timed out: EMCY 0x8250 (RPDO timeout) and the profile's reaction to a lost
-connection (a CiA-402 drive: its 0x6007 abort connection option, in OPERATION ENABLED), once for the node while
-any of its RPDOs is timed out. Monitoring restarts with the next reception, which clears the error (EMCY
-0x0000 when no other error stays active). The node checks `rpdo_deadline_s` (never later than the earliest
-armed deadline) on its tick; a reception moves its channel's deadline only, so an unmonitored RPDO costs
-nothing and a monitored one a few attribute stores.
+The checks of a received RPDO (its length, its deadline: the event timer of an RPDO) are `RpdoChecks`.
 """
 
 from __future__ import annotations
@@ -146,7 +138,7 @@ class PdoEngine:
 
     __slots__ = (
         "_node", "_od", "_owner", "_writer_of", "_fused_apply", "rpdos", "tpdos", "sync_tpdos", "async_tpdos",
-        "every_sync", "on_sync", "latched", "lone", "pending", "rpdo_deadline_s",
+        "every_sync", "on_sync", "latched", "lone", "pending", "checks",
     )
 
     def __init__(self, node: _Node, process: ProcessBinding) -> None:
@@ -167,7 +159,7 @@ class PdoEngine:
         # `latched` (`lone` is that channel, None otherwise; chosen by `rebuild`).
         self.lone: PdoChannel | None = None
         self.pending: FrameData | None = None
-        self.rpdo_deadline_s = math.inf  # at most the earliest armed RPDO deadline (`check_deadlines` when due)
+        self.checks = RpdoChecks(node, self.rpdos)
         self.on_sync = self._compile_on_sync(self.every_sync)  # see `plan`
 
     # ======================================================================================================
@@ -214,10 +206,9 @@ class PdoEngine:
         """A new NMT state: latched RPDOs are dropped; entering OPERATIONAL restarts the TPDOs' counting."""
         for ch in self.rpdos:
             ch.latched = None
-            ch.deadline_s = math.inf  # monitoring waits for the next reception
         self.latched.clear()
         self.pending = None
-        self.rpdo_deadline_s = math.inf
+        self.checks.disarm()
         if new is _OPERATIONAL:
             for ch in self.tpdos:
                 ch.sync_count = 0
@@ -314,9 +305,9 @@ class PdoEngine:
         node = self._node
         counters = node.counters
         length = ch.length  # the frame's length on the bus (CAN FD: the mapped bytes padded)
-        wrong_length = self._wrong_length
+        wrong_length = self.checks.wrong_length
         monitored = ch.event_timer_ms > 0  # (a write of the event timer makes the handler again)
-        received = self._received
+        received = self.checks.received
         if ch is self.lone:
 
             def latch(data: FrameData, now_s: float) -> None:
@@ -352,52 +343,6 @@ class PdoEngine:
                 node._outputs()
 
         return handle
-
-    def _received(self, ch: PdoChannel, now_s: float) -> None:
-        """A monitored RPDO was received (and processed): its deadline moves on; one that had timed out is back."""
-        armed = ch.deadline_s != math.inf
-        ch.deadline_s = now_s + ch.event_timer_ms * 1e-3 - EPS_S
-        if ch.timed_out:
-            ch.timed_out = False
-            if not any(c.timed_out for c in self.rpdos):
-                self._node._connection_restored(EmcyCode.RPDO_TIMEOUT, now_s)
-        if not armed and ch.deadline_s < self.rpdo_deadline_s:
-            self.rpdo_deadline_s = ch.deadline_s
-            self._node._refresh_next_event()
-
-    def check_deadlines(self, now_s: float) -> None:
-        """Every monitored RPDO whose deadline has come: timed out (from the node's tick once `rpdo_deadline_s`
-        has come); the earliest deadline again."""
-        for ch in self.rpdos:
-            if now_s >= ch.deadline_s:
-                ch.deadline_s = math.inf
-                first = not any(c.timed_out for c in self.rpdos)
-                ch.timed_out = True
-                if first:
-                    self._node._connection_lost(EmcyCode.RPDO_TIMEOUT, now_s)
-        self.rpdo_deadline_s = min((ch.deadline_s for ch in self.rpdos), default=math.inf)
-
-    def _wrong_length(self, ch: PdoChannel, n: int) -> bool:
-        """An RPDO of `n` bytes on a channel that expects `ch.length` (or is signalling a length error): shorter
-        than its mapping, it is not processed (EMCY 0x8210, counted malformed: True); longer, its mapped bytes
-        are used (EMCY 0x8220); the right length clears the error (CiA-301: the EMCY is signalled once, at the
-        change)."""
-        code = 0
-        if n < ch.mapped_length:
-            code = EmcyCode.PDO_LENGTH
-        elif n > ch.length:
-            code = EmcyCode.PDO_LENGTH_EXCEEDED
-        old = ch.length_error
-        ch.length_error = code
-        emcy = self._node.emcy
-        if old and old != code and not any(c.length_error == old for c in self.rpdos):
-            emcy.clear((old,))
-        if code and code not in emcy.active_errors:
-            emcy.signal(code)
-        if code == EmcyCode.PDO_LENGTH:
-            self._node.counters.malformed += 1
-            return True
-        return False
 
     # ======================================================================================================
     # channels from the dictionary
@@ -528,13 +473,9 @@ class PdoEngine:
             elif sub == 5:
                 ch.event_timer_ms = value
                 ch.next_event_s = now_s + value * 1e-3 - EPS_S if value else math.inf
-                if ch.receive:  # deadline monitoring: armed again by the next reception
-                    ch.deadline_s = math.inf
-                    if not value and ch.timed_out:  # switched off: its timeout is no longer signalled
-                        ch.timed_out = False
-                        if not any(c.timed_out for c in self.rpdos):
-                            self._node._connection_restored(EmcyCode.RPDO_TIMEOUT, now_s)
-                    self._node._rebuild_handlers()
+                if ch.receive:
+                    self.checks.timer_written(ch, now_s)
+                    self._node._rebuild_handlers()  # (a handler watches its RPDO only while the timer is set)
             else:
                 # SYNC start value: 0 or a SYNC counter value 1..240 (241..255 reserved), fixed while the TPDO
                 # exists, as the inhibit time (CiA-301 object 1800h; CANopenNode reads it the same way)
@@ -575,3 +516,86 @@ class PdoEngine:
             return check_mapping_entry(self._od, value, receive=ch.receive)
 
         return write
+
+
+class RpdoChecks:
+    """The checks of a node's received RPDOs, each an error it signals: their length (EMCY 0x8210, 0x8220:
+    `wrong_length`) and their deadline (EMCY 0x8250).
+
+    Deadline monitoring (CiA-301 7.5.2.35: the event timer of an RPDO, 0x1400+n sub-index 5, in ms; 0 = off) is
+    armed by the first reception of the RPDO after its timer was written (or after an NMT state change, which
+    disarms it). When no reception came for the timer's time (the heartbeat consumer's rule: a gap of the timer or
+    more) the RPDO has timed out: EMCY 0x8250 (RPDO timeout) and the profile's reaction to a lost connection (a
+    CiA-402 drive: its 0x6007 abort connection option, in OPERATION ENABLED), once for the node while any of its
+    RPDOs is timed out; monitoring restarts with the next reception, which clears the error (EMCY 0x0000 when no
+    other error stays active), as writing 0 does. The node checks `deadline_s` on its tick (`check` once it has
+    come); it is never later than the earliest armed deadline: a reception moves only its channel's deadline, so
+    an unmonitored RPDO costs nothing and a monitored one a few attribute stores.
+    """
+
+    __slots__ = ("_node", "_rpdos", "deadline_s")
+
+    def __init__(self, node: _Node, rpdos: list[PdoChannel]) -> None:
+        self._node = node
+        self._rpdos = rpdos
+        self.deadline_s = math.inf
+
+    def wrong_length(self, ch: PdoChannel, n: int) -> bool:
+        """An RPDO of `n` bytes on a channel that expects `ch.length` (or is signalling a length error): shorter
+        than its mapping, it is not processed (EMCY 0x8210, counted malformed: True); longer, its mapped bytes
+        are used (EMCY 0x8220); the right length clears the error (CiA-301: the EMCY is signalled once, at the
+        change)."""
+        code = 0
+        if n < ch.mapped_length:
+            code = EmcyCode.PDO_LENGTH
+        elif n > ch.length:
+            code = EmcyCode.PDO_LENGTH_EXCEEDED
+        old = ch.length_error
+        ch.length_error = code
+        emcy = self._node.emcy
+        if old and old != code and not any(c.length_error == old for c in self._rpdos):
+            emcy.clear((old,))
+        if code and code not in emcy.active_errors:
+            emcy.signal(code)
+        if code == EmcyCode.PDO_LENGTH:
+            self._node.counters.malformed += 1
+            return True
+        return False
+
+    def received(self, ch: PdoChannel, now_s: float) -> None:
+        """A monitored RPDO was received (and processed): its deadline moves on; one that had timed out is back."""
+        armed = ch.deadline_s != math.inf
+        ch.deadline_s = now_s + ch.event_timer_ms * 1e-3 - EPS_S
+        if ch.timed_out:
+            self._back(ch, now_s)
+        if not armed and ch.deadline_s < self.deadline_s:
+            self.deadline_s = ch.deadline_s
+            self._node._refresh_next_event()
+
+    def check(self, now_s: float) -> None:
+        """Every armed RPDO whose deadline has come: timed out; then the earliest deadline again."""
+        for ch in self._rpdos:
+            if now_s >= ch.deadline_s:
+                ch.deadline_s = math.inf
+                first = not any(c.timed_out for c in self._rpdos)
+                ch.timed_out = True
+                if first:
+                    self._node._connection_lost(EmcyCode.RPDO_TIMEOUT, now_s)
+        self.deadline_s = min((ch.deadline_s for ch in self._rpdos), default=math.inf)
+
+    def disarm(self) -> None:
+        """An NMT state change: every RPDO waits for its next reception."""
+        for ch in self._rpdos:
+            ch.deadline_s = math.inf
+        self.deadline_s = math.inf
+
+    def timer_written(self, ch: PdoChannel, now_s: float) -> None:
+        """The event timer of `ch` was written: armed again by its next reception; 0 ends a timeout."""
+        ch.deadline_s = math.inf
+        if not ch.event_timer_ms and ch.timed_out:
+            self._back(ch, now_s)
+
+    def _back(self, ch: PdoChannel, now_s: float) -> None:
+        ch.timed_out = False
+        if not any(c.timed_out for c in self._rpdos):
+            self._node._connection_restored(EmcyCode.RPDO_TIMEOUT, now_s)

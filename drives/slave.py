@@ -318,8 +318,8 @@ class SlaveNode:
             if response is not None:
                 self.counters.sdo_aborts_sent += 1
                 self._tx(self._sdo_tx_cob, response)
-        if now_s >= self.pdo.rpdo_deadline_s:
-            self.pdo.check_deadlines(now_s)
+        if now_s >= self.pdo.checks.deadline_s:
+            self.pdo.checks.check(now_s)
         if now_s >= self._application_deadline_s:
             self._application_deadline_s = math.inf
             self._application_timer(now_s)
@@ -328,7 +328,7 @@ class SlaveNode:
     def _refresh_next_event(self) -> None:
         """Earliest of the rare deadlines (the SYNC deadline, which moves every cycle, is checked apart)."""
         self._next_event_s = min(self.heartbeat.next_s, self.consumers.deadline_s, self._sdo.deadline_s,
-                                 self.pdo.rpdo_deadline_s, self._application_deadline_s)
+                                 self.pdo.checks.deadline_s, self._application_deadline_s)
         self._refresh_due()
 
     # ======================================================================================================
