@@ -25,6 +25,7 @@ from hilgate.campaign.scenarios.communication import (
     gateway_frozen,
     gateway_killed,
     gateway_restart,
+    rpdo_loss,
     silent_node,
 )
 from hilgate.campaign.scenarios.configuration import N_INVALID_CASES, invalid_config, sdo_failure
@@ -42,7 +43,7 @@ FUZZ_FRAMES = 1_000_000
 def scenarios(*, fuzz_frames: int = FUZZ_FRAMES) -> list[Scenario]:
     """Every scenario of the campaign, in the order of its table (whatever the machine; see `applicable`)."""
     return [
-        silent_node(), gateway_killed(), gateway_frozen(), gateway_restart(3), gateway_restart(1),
+        silent_node(), gateway_killed(), gateway_frozen(), gateway_restart(3), gateway_restart(1), rpdo_loss(),
         *(drive_fault(code) for code in CODES),
         frame_loss(0.01), frame_loss(0.10), frame_disorder(), bad_frames(),
         sdo_failure(abort=True), sdo_failure(abort=False), bus_error("bus-off"), bus_error("ENOBUFS"),

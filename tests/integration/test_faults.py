@@ -86,6 +86,15 @@ def test_restarted_gateway_refuses_to_enable_without_an_explicit_reset(harness: 
     assert row.detail["jump_deg"] <= JUMP_BOUND_DEG  # the ramp starts at the measured pose
 
 
+def test_rpdos_stopped_with_sync_going_on_time_out_on_every_drive_at_its_event_timer(harness: Harness) -> None:
+    row = harness.row(communication.rpdo_loss())
+    _ok(row)
+    timer = round(communication.RPDO_TIMEOUT_MS * 1e-3 / 0.0005)  # 10 ms at 2 kHz
+    assert row.detail["timeout_cycles_by_node"] == dict.fromkeys(range(1, 10), timer)
+    assert row.measured_cycles == row.bound_cycles == timer
+    assert all(f["code"] == 0x8250 for f in row.detail["faults"])
+
+
 # -- a drive reports a fault ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("code", [0x8611, 0x3310, 0x5441])
 def test_a_drive_fault_is_decoded_recorded_and_the_others_stop_within_2_cycles(harness: Harness, code: int) -> None:

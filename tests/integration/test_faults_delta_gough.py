@@ -28,7 +28,7 @@ def test_every_applicable_row_runs_and_passes(doc: dict) -> None:
     assert names == [s.name for s in faults.scenarios() if s.name != "workspace_push"]
     failed = {r["scenario"]: r["failed"] for r in doc["rows"] if not r["pass"]}
     assert failed == {}
-    assert doc["machine"] == "delta-gough" and doc["passed"] == len(doc["rows"]) == 34
+    assert doc["machine"] == "delta-gough" and doc["passed"] == len(doc["rows"]) == 35
 
 
 def test_the_faults_hit_the_rig_s_own_devices(doc: dict) -> None:

@@ -22,10 +22,10 @@ HYBRID = Target.of(DEFAULT_CONFIG)
 DELTA = Target.of(CONFIG_DIR / "delta-gough.toml")
 
 
-def test_the_table_has_35_uniquely_named_scenarios_by_family() -> None:
+def test_the_table_has_36_uniquely_named_scenarios_by_family() -> None:
     table = faults.scenarios()
     names = [s.name for s in table]
-    assert len(names) == 35 == len(set(names))
+    assert len(names) == 36 == len(set(names))
     assert {s.family for s in table} == {"communication", "frames", "drive", "configuration", "timing", "motion",
                                          "telemetry", "records"}
     assert all(s.measure is not None for s in table)

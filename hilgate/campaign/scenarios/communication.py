@@ -1,5 +1,6 @@
 """Campaign layer, communication faults: a node that stops answering, the gateway killed (SIGKILL), frozen
-(SIGSTOP/SIGCONT) or restarted after a crash, and a bus that fails (bus-off, ENOBUFS). Scenarios as
+(SIGSTOP/SIGCONT) or restarted after a crash, its RPDOs stopped while its SYNC goes on, and a bus that fails
+(bus-off, ENOBUFS). Scenarios as
 data for `hilgate.campaign.harness`; the gateway's death is emulated in lockstep by a silent gateway
 (`Idle`), the drives and the plant running on.
 """
@@ -143,6 +144,52 @@ def gateway_frozen(*, frozen_cycles: int = 40) -> Scenario:
         steps=(Build(), Configure(), Arm(), Run(stop=StopPast(inject_cycle)), Idle(frozen_cycles),
                Snapshot("resume", lambda t: t.cycle(t.sim.now_s)), Run(label="resumed", stop=StopAfter(faulted))),
         rig=RigSpec(free_run=True))
+
+
+# -- the gateway's commands stop while its SYNC goes on -----------------------------------------------------
+RPDO_TIMEOUT_MS = 10  # the drives' RPDO event timer in this scenario (drive_defaults.rpdo_timeout_ms)
+
+
+def _stop_rpdos(trial: Trial, now_s: float) -> None:
+    trial.state["last_rpdo_cycle"] = trial.cycle(now_s)  # the RPDOs of this cycle went out, none after
+    trial.sim.master.send_rpdos = lambda now: True  # type: ignore[method-assign,assignment]
+
+
+def _rpdo_timeout_cycles(t: Trial) -> int:
+    return round(RPDO_TIMEOUT_MS * 1e-3 / t.target.period_s)
+
+
+def _measure_rpdo_loss(t: Trial) -> Outcome:
+    sim, probe = t.sim, t.probe()
+    last = t.state["last_rpdo_cycle"]
+    timeouts = {f.node: c - last for c, f in fault_cycles(sim, sources=("emcy",)) if f.code == 0x8250}
+    nodes = [d.node_id for d in sim.drives]
+    quick_stopped = all(any(n == 11 for n, _ in d.transition_history) for d in sim.drives)
+    stopped = probe.first_cycle(probe.all_stopped, after=last)
+    return Outcome(
+        measured=max(timeouts.values()) if sorted(timeouts) == sorted(nodes) else None,
+        checks={"every drive signalled the RPDO timeout (EMCY 0x8250)": sorted(timeouts) == sorted(nodes),
+                "none before its event timer ran out": min(timeouts.values(), default=-1) >= _rpdo_timeout_cycles(t),
+                "0x6007 = 3: every drive went through quick stop (transition 11)": quick_stopped,
+                "every drive left OPERATION ENABLED": stopped is not None,
+                "fault and reaction recorded (events.jsonl)": faults_recorded(sim)},
+        detail={"timeout_cycles_by_node": timeouts, "rpdo_timeout_ms": RPDO_TIMEOUT_MS,
+                "timer_cycles": _rpdo_timeout_cycles(t), "all_stopped_cycle": stopped,
+                "faults": (t.summary or {}).get("faults", [])[:3]})
+
+
+def rpdo_loss() -> Scenario:
+    """The gateway's RPDOs stop mid-motion while its SYNC and heartbeat go on (a controller stuck behind a
+    SYNC that another part still produces). The drives watch their RPDOs (event timer 0x1400 sub-index 5,
+    `drive_defaults.rpdo_timeout_ms`): each one signals EMCY 0x8250 when its timer runs out and applies 0x6007."""
+    return Scenario(
+        name="rpdo_loss", family="communication",
+        fault=f"the gateway's RPDOs stop, its SYNC and heartbeat go on (drives' RPDO event timer {RPDO_TIMEOUT_MS} ms)",
+        reaction="every drive signals the RPDO timeout (EMCY 0x8250) when its event timer runs out and applies "
+                 "0x6007 (quick stop); the gateway records the EMCYs",
+        measure=_measure_rpdo_loss, bound=_rpdo_timeout_cycles,
+        steps=standard(StopAfter(quick_stopped_or_faulted)), injections=(AtCycle(_stop_rpdos),),
+        rig=RigSpec(overrides={"drive_defaults": {"rpdo_timeout_ms": RPDO_TIMEOUT_MS, "abort_connection_option": 3}}))
 
 
 # -- restart after a crash -----------------------------------------------------------------------------------
