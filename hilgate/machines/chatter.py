@@ -33,14 +33,18 @@ from hilgate.executive import Phase
 RUNNING_CODE = list(Phase).index(Phase.RUNNING)  # the record's `phase` column holds Phase indices
 
 
+def _by_row(a: np.ndarray) -> np.ndarray:
+    """A column as (rows, values per row), also with no row (`reshape(0, -1)` cannot tell the width)."""
+    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=np.int64)))
+
+
 def still_rows(rec: Any, reference: Sequence[str]) -> np.ndarray:
     """Boolean mask of the still rows: RUNNING, and every `reference` column equal to the previous row's."""
     phase = np.asarray(rec["phase"])
     same = np.ones(phase.shape[0], dtype=bool)
-    same[0] = False
+    same[:1] = False
     for name in reference:
-        ref = np.asarray(rec[name])
-        flat = ref.reshape(ref.shape[0], -1)
+        flat = _by_row(np.asarray(rec[name]))
         same[1:] &= np.all(flat[1:] == flat[:-1], axis=1)
     return same & (phase == RUNNING_CODE)
 
@@ -69,8 +73,7 @@ def chatter_at_rest(rec: Any, *, reference: Sequence[str], period_s: float, torq
     "torque_std_nm", "torque_period2_amplitude_nm"} (per motor lists). With no still row the per-motor
     figures are None.
     """
-    u_all = np.asarray(rec[torque], dtype=float)
-    u_all = u_all.reshape(u_all.shape[0], -1)
+    u_all = _by_row(np.asarray(rec[torque], dtype=float))
     n_motors = u_all.shape[1]
     runs = intervals(still_rows(rec, reference))
     n_still = int(sum(b - a for a, b in runs))

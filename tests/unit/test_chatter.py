@@ -79,3 +79,14 @@ def test_the_results_line_gives_the_range_over_the_motors() -> None:
          "torque_period2_amplitude_nm": [0.001, 0.002]}
     assert chatter_line(c) == ("chatter at rest (10 still cycles): torque slope reversals 900-1100 /s, std "
                                "19.0-64.0 mN m, period-2 amplitude 1.00-2.00 mN m")
+
+
+def test_a_record_without_rows_has_no_still_row_and_no_figure() -> None:
+    empty = record(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, dtype=np.uint8))
+    assert still_rows(empty, ("ref",)).tolist() == []
+    c = chatter_at_rest(empty, reference=("ref",), period_s=T)
+    assert c["still_cycles"] == 0 and c["motors"] == ["axis 1", "axis 2", "axis 3"]
+    assert c["slope_reversals_per_s"] is None and c["torque_std_nm"] is None
+    assert chatter_line(c) == "chatter at rest: no still reference in this run"
+    one = record(np.zeros(1), np.zeros(1))  # one row of scalar columns
+    assert still_rows(one, ("ref",)).tolist() == [False]
