@@ -78,6 +78,7 @@ def _configure_one(
     cob_id: int,
     entries: Sequence[PdoEntry],
     transmission_type: int,
+    event_timer_ms: int = 0,
 ) -> None:
     def write_cob(value: int) -> None:
         write_checked(sdo, waiter, comm_index, 1, value, DataType.UNSIGNED32, ignore_mask=COB_ID_NO_RTR_BIT)
@@ -90,6 +91,8 @@ def _configure_one(
         write_cob(current | COB_ID_INVALID_BIT)
     write_cob(cob_id | COB_ID_INVALID_BIT | COB_ID_NO_RTR_BIT)
     write_checked(sdo, waiter, comm_index, 2, transmission_type, DataType.UNSIGNED8)
+    if event_timer_ms:
+        write_checked(sdo, waiter, comm_index, 5, event_timer_ms, DataType.UNSIGNED16)
     write_checked(sdo, waiter, map_index, 0, 0, DataType.UNSIGNED8)
     for i, entry in enumerate(entries, start=1):
         write_checked(sdo, waiter, map_index, i, entry.mapping_value, DataType.UNSIGNED32)
@@ -118,6 +121,7 @@ def configure_pdos(
     tpdos: Sequence[Sequence[PdoEntry]],
     transmission_type: int = TRANSMISSION_TYPE_SYNC_EVERY,
     disable_unused: bool = True,
+    rpdo_event_timer_ms: int = 0,
 ) -> None:
     """Map RPDO1..n (0x1400/0x1600) and TPDO1..n (0x1800/0x1A00) of one node, with read-back.
 
@@ -125,13 +129,15 @@ def configure_pdos(
     + node), written with bit 30 set: no RTR allowed on the PDO (the gateway never requests a PDO with a remote
     frame; some devices take no other value, and CiA 301 leaves the bit to the device for an RPDO); the read-back
     ignores that bit, which a device may report either way. With `disable_unused`, PDOs n+1..4 that exist on
-    the drive are made invalid so that none of the drive's default PDOs reaches the bus. Raises
-    ConfigurationCheckError, SdoAbortedError, HilgateTimeoutError, TransportError.
+    the drive are made invalid so that none of the drive's default PDOs reaches the bus. A nonzero
+    `rpdo_event_timer_ms` is written to each mapped RPDO's event timer (sub-index 5: the device's deadline
+    monitoring of that RPDO) while the PDO is invalid. Raises ConfigurationCheckError, SdoAbortedError,
+    HilgateTimeoutError, TransportError.
     """
     node = sdo.node_id
-    for kind, maps, comm_base, map_base, cob_of in (
-        ("RPDO", rpdos, 0x1400, 0x1600, rpdo_cob_id),
-        ("TPDO", tpdos, 0x1800, 0x1A00, tpdo_cob_id),
+    for kind, maps, comm_base, map_base, cob_of, event_timer_ms in (
+        ("RPDO", rpdos, 0x1400, 0x1600, rpdo_cob_id, rpdo_event_timer_ms),
+        ("TPDO", tpdos, 0x1800, 0x1A00, tpdo_cob_id, 0),
     ):
         if len(maps) > MAX_PDOS:
             raise ValueError(f"node {node}: {len(maps)} {kind}s, at most {MAX_PDOS}")
@@ -144,6 +150,7 @@ def configure_pdos(
                 cob_id=cob_of(k, node),
                 entries=entries,
                 transmission_type=transmission_type,
+                event_timer_ms=event_timer_ms,
             )
         if disable_unused:
             for k in range(len(maps) + 1, MAX_PDOS + 1):

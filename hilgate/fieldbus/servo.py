@@ -115,7 +115,7 @@ class ServoAxes:
         """Per drive, over SDO, each value read back: 0x1005 (SYNC COB-ID 0x80), 0x1006 (period, us),
         0x1016:1 (the master's heartbeat), 0x1017 (producer heartbeat), 0x6060 = 10 and 0x6061 checked,
         0x6072, 0x6076 read and checked against rated_torque_mnm, 0x605A / 0x605E / 0x6007, extra_sdo,
-        then the PDO maps and, when `rpdo_timeout_ms` is set, each RPDO's event timer (0x1400+n sub-index 5).
+        then the PDO maps (with each RPDO's event timer when `rpdo_timeout_ms` is set).
         Raises ConfigurationCheckError, SdoAbortedError, HilgateTimeoutError."""
         write_checked(sdo, waiter, 0x1005, 0, SYNC_COB_ID)  # SYNC consumer, not producer (bit 30 = 0)
         write_checked(sdo, waiter, 0x1006, 0, round(period_s * 1e6))
@@ -148,10 +148,7 @@ class ServoAxes:
             if value < 0:
                 dt = {1: DataType.INTEGER8, 2: DataType.INTEGER16, 4: DataType.INTEGER32}[size]
             write_checked(sdo, waiter, index, subindex, value, dt)
-        configure_pdos(sdo, waiter, rpdos=axis.rpdos, tpdos=axis.tpdos)
-        if axis.rpdo_timeout_ms:  # the drive's deadline monitoring of its RPDOs, armed by the first one it gets
-            for k in range(len(axis.rpdos)):
-                write_checked(sdo, waiter, 0x1400 + k, 5, axis.rpdo_timeout_ms, DataType.UNSIGNED16)
+        configure_pdos(sdo, waiter, rpdos=axis.rpdos, tpdos=axis.tpdos, rpdo_event_timer_ms=axis.rpdo_timeout_ms)
 
     def read_state(self, i: int, sdo: SdoClient, waiter: Waiter) -> None:
         """Axis i's statusword (0x6041), position (0x6064) and velocity (0x606C) over SDO, stored as a TPDO

@@ -7,6 +7,7 @@ SYNC timeout = DriveParameters.sync_timeout_periods (3) x 0x1006; the master's h
 from __future__ import annotations
 
 import struct
+from typing import Any
 
 import pytest
 
@@ -38,6 +39,24 @@ def enabled_rig(option: int, *, torque: int = 400, free_run: bool = False) -> Dr
     assert rig.drives[1].torque_nm == pytest.approx(torque * 0.0005)
     rig.received()
     return rig
+
+
+# the state each 0x6007 option leaves an enabled drive in, once `without_ramps` (no braking ramp to wait for)
+REACTIONS = [(0, DriveState.OPERATION_ENABLED), (1, DriveState.FAULT), (2, DriveState.SWITCH_ON_DISABLED),
+             (3, DriveState.QUICK_STOP_ACTIVE)]
+
+
+def without_ramps(rig: DriveRig) -> Any:
+    """Drive 1 of the rig with its fault reaction torque off (straight to FAULT) and its quick stop staying in
+    QUICK STOP ACTIVE."""
+    d = rig.drives[1]
+    d.od.set(0x605E, 0, 0)
+    d.od.set(0x605A, 0, 6)
+    return d
+
+
+def emcy_codes(frames: list[tuple[int, bytes]]) -> list[int]:
+    return [struct.unpack_from("<H", d)[0] for c, d in frames if c == 0x81]
 
 
 def silent_cycles(rig: DriveRig, n: int) -> list[tuple[int, bytes]]:
@@ -151,17 +170,11 @@ def test_heartbeat_monitoring_starts_with_the_first_heartbeat():
         rig.close()
 
 
-@pytest.mark.parametrize(
-    ("option", "state"),
-    [(0, DriveState.OPERATION_ENABLED), (1, DriveState.FAULT), (2, DriveState.SWITCH_ON_DISABLED),
-     (3, DriveState.QUICK_STOP_ACTIVE)],
-)
+@pytest.mark.parametrize(("option", "state"), REACTIONS)
 def test_heartbeat_loss_reaction_per_0x6007(option, state):
     rig = enabled_rig(option=option)
     try:
-        d = rig.drives[1]
-        d.od.set(0x605E, 0, 0)  # fault reaction: torque off, straight to FAULT
-        d.od.set(0x605A, 0, 6)  # quick stop: stay in QUICK STOP ACTIVE
+        d = without_ramps(rig)
         consume_master_heartbeat(rig, 10)
         heartbeat_at = rig.now_s
         rig.send(0x700 + MASTER, b"\x05")
@@ -186,8 +199,7 @@ def test_heartbeat_back_clears_the_error():
         consume_master_heartbeat(rig, 5)
         rig.exchange(0x700 + MASTER, b"\x05")
         frames = silent_cycles(rig, 12)  # SYNC lost too after 1.5 ms; heartbeat after 5 ms
-        codes = [struct.unpack_from("<H", d)[0] for c, d in frames if c == 0x81]
-        assert codes == [0x8100, 0x8130]
+        assert emcy_codes(frames) == [0x8100, 0x8130]
         assert rig.drives[1].od.get(0x1001, 0) == 0x11
         frames = rig.exchange(0x700 + MASTER, b"\x05")
         assert (0x81, emcy(0x0000, 0x11)) in frames  # heartbeat error gone, SYNC error still active
@@ -282,21 +294,11 @@ def sync_only_cycles(rig: DriveRig, n: int) -> list[tuple[int, bytes]]:
     return frames
 
 
-def emcy_codes(frames: list[tuple[int, bytes]]) -> list[int]:
-    return [struct.unpack_from("<H", d)[0] for c, d in frames if c == 0x81]
-
-
-@pytest.mark.parametrize(
-    ("option", "state"),
-    [(0, DriveState.OPERATION_ENABLED), (1, DriveState.FAULT), (2, DriveState.SWITCH_ON_DISABLED),
-     (3, DriveState.QUICK_STOP_ACTIVE)],
-)
+@pytest.mark.parametrize(("option", "state"), REACTIONS)
 def test_rpdo_timeout_after_its_event_timer_reacts_per_0x6007(option, state):
     rig = enabled_rig(option=option)
     try:
-        d = rig.drives[1]
-        d.od.set(0x605E, 0, 0)  # fault reaction: torque off, straight to FAULT
-        d.od.set(0x605A, 0, 6)  # quick stop: stay in QUICK STOP ACTIVE
+        d = without_ramps(rig)
         set_rpdo_timer(rig, 5)
         assert emcy_codes(sync_only_cycles(rig, 20)) == []  # not armed: no RPDO since the timer was set
         rig.cycle({0x201: rpdo1(ENABLE, 400)})  # armed by this reception

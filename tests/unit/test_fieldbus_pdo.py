@@ -107,6 +107,15 @@ def test_configure_order_and_read_back(server: Server) -> None:
         assert stored(node, index, 1) & 0x8000_0000
 
 
+def test_an_rpdo_event_timer_is_written_while_the_rpdo_is_invalid_and_only_on_rpdos(server: Server) -> None:
+    configure_pdos(server.client, server.waiter, rpdos=DEFAULT_RPDOS, tpdos=DEFAULT_TPDOS_CLASSIC,
+                   rpdo_event_timer_ms=10)
+    writes = [(i, s, v) for kind, i, s, v in server.log if kind == "W"]
+    assert writes[:3] == [(0x1400, 1, 0xC000_0205), (0x1400, 2, 1), (0x1400, 5, 10)]
+    assert [w for w in writes if w[1] == 5] == [(0x1400, 5, 10)]
+    assert stored(server.node, 0x1400, 5) == 10
+
+
 def test_configure_disables_default_pdos_not_in_the_map(server: Server) -> None:
     node = server.node
     node.set_data(0x1801, 1, struct.pack("<I", 0x285))  # TPDO2 valid by default on this drive

@@ -92,11 +92,12 @@ def make_od(
     for k in range(n_pdos):
         for comm, mapping, cob_base in ((0x1400, 0x1600, 0x200), (0x1800, 0x1A00, 0x180)):
             rec = cod.ODRecord(f"PDO communication {comm + k:04X}", comm + k)
-            rec.add_member(_var("Highest sub-index", comm + k, 0, U8, 2, "ro"))
+            rec.add_member(_var("Highest sub-index", comm + k, 0, U8, 5, "ro"))
             # defaults: PDO1 valid with its predefined COB-ID (like many drives), 2..4 invalid
             cob = cob_base + 0x100 * k + node_id
             rec.add_member(_var("COB-ID", comm + k, 1, U32, cob if k == 0 else cob | 0x8000_0000))
             rec.add_member(_var("Transmission type", comm + k, 2, U8, 0xFF))
+            rec.add_member(_var("Event timer", comm + k, 5, U16, 0))
             od.add_object(rec)
             mrec = cod.ODRecord(f"PDO mapping {mapping + k:04X}", mapping + k)
             mrec.add_member(_var("Number of mapped objects", mapping + k, 0, U8, 0))

@@ -163,12 +163,12 @@ def _measure_rpdo_loss(t: Trial) -> Outcome:
     sim, probe = t.sim, t.probe()
     last = t.state["last_rpdo_cycle"]
     timeouts = {f.node: c - last for c, f in fault_cycles(sim, sources=("emcy",)) if f.code == 0x8250}
-    nodes = [d.node_id for d in sim.drives]
+    every_drive = sorted(timeouts) == sorted(d.node_id for d in sim.drives)
     quick_stopped = all(any(n == 11 for n, _ in d.transition_history) for d in sim.drives)
     stopped = probe.first_cycle(probe.all_stopped, after=last)
     return Outcome(
-        measured=max(timeouts.values()) if sorted(timeouts) == sorted(nodes) else None,
-        checks={"every drive signalled the RPDO timeout (EMCY 0x8250)": sorted(timeouts) == sorted(nodes),
+        measured=max(timeouts.values()) if every_drive else None,
+        checks={"every drive signalled the RPDO timeout (EMCY 0x8250)": every_drive,
                 "none before its event timer ran out": min(timeouts.values(), default=-1) >= _rpdo_timeout_cycles(t),
                 "0x6007 = 3: every drive went through quick stop (transition 11)": quick_stopped,
                 "every drive left OPERATION ENABLED": stopped is not None,
