@@ -38,7 +38,7 @@ class ServoAxis:
     Inside the cycle: `sample()` (the SYNC's input step), `follow_target_sync()` (the SYNC's output step in
     cyclic synchronous torque), `follow_target()` (the same outside the synchronous step), `braking_torque()`,
     `velocity()`, `set_torque()`, `set_torque_off()`. Outside it: `refresh()` (an SDO read of a process value),
-    `set_cycle_period()` (0x1006 changed), `reset_effects()` (reset node).
+    `set_cycle_period()` (the set points' period changed: 0x60C2, else 0x1006), `reset_effects()` (reset node).
     A failing load call is counted in `counters.load_errors` (`sample` reports it instead).
 
     This is the ideal axis: the plant's true velocity rounded to counts/s, the target torque applied exactly.
@@ -125,7 +125,8 @@ class ServoAxis:
         return ok
 
     def set_cycle_period(self, period_s: float) -> None:
-        """The communication cycle period 0x1006 (s; 0 = not set) changed: how long a SYNC's sample holds."""
+        """The period of the set points (0x60C2, else 0x1006; s; 0 = not set) changed: how long a SYNC's sample
+        holds."""
         self._hold_s = 1.5 * period_s if period_s > 0.0 else 0.0
 
     def state(self) -> tuple[float, float]:

@@ -9,7 +9,7 @@ kernels of `drives.axis_kernels` (the one implementation of each formula; the st
 float64, `ST`, which the attributes below read and write, so that the bank of a bus (`drives.bank`) steps it in
 place with the other axes of the bus); random numbers come from blocks drawn ahead.
 
-The model, per SYNC k (period T from 0x1006, the instant kT where the plant has its state):
+The model, per SYNC k (period T from 0x60C2, else 0x1006, the instant kT where the plant has its state):
 
 - Encoder. The drive's count of the rotor angle theta: x = theta * counts_per_rad + e(x) + n, counts =
   round(x), with the cyclic error e(x) = A sin(pi/2 x + phi) (one quadrature cycle = 4 counts) and a Gaussian
@@ -348,8 +348,8 @@ class EffectsServoAxis(ServoAxis):
         self._delta_s = 0.0
 
     def set_cycle_period(self, period_s: float) -> None:
-        """0x1006 (s; 0 = not set: the period is then measured between SYNCs): the constants of the
-        estimator and of the current loop's profile."""
+        """The set points' period (0x60C2, else 0x1006; s; 0 = not set: the period is then measured between
+        SYNCs): the constants of the estimator and of the current loop's profile."""
         self._cycle_period_s = period_s if period_s > 0.0 else 0.0
         self._set_period(self._cycle_period_s)
 

@@ -1,13 +1,14 @@
 """Drive side, the CiA-402 servo drive profile (an emulated Elmo drive, cyclic synchronous torque) on the slave core.
 
-It owns the drive's objects - controlword/statusword 0x6040/0x6041, modes 0x6060/0x6061, target and actual
-torque 0x6071/0x6077 with max torque 0x6072 and rated torque 0x6076, position/velocity actual 0x6064/0x606C,
-abort connection option 0x6007 - and ties the three parts of the profile to the slave core's hooks: the
-power state machine with its ramps and the holding brake (`drives.device_control.DeviceControl`), the
-numerics of a cycle (`drives.axis.ServoAxis`), and the reactions to lost communication and to a failing
-sensor. Every CiA-301 service (NMT, SYNC, PDO, SDO, heartbeat, EMCY) is `drives.slave.SlaveNode`'s: this
-module handles no frame itself. Written from CiA-402, never from `hilgate.fieldbus`; it reads no clock (time
-comes in as `now_s`), does not log, and never raises out of `on_frame`/`tick` for bad input.
+It owns the drive's objects - controlword/statusword 0x6040/0x6041, modes 0x6060/0x6061, target and actual torque
+0x6071/0x6077 with max torque 0x6072 and rated torque 0x6076, position/velocity actual 0x6064/0x606C, abort
+connection option 0x6007, the interpolation time period 0x60C2 (the set points' period) - and ties the three parts
+of the profile to the slave core's hooks: the power state machine with its ramps and the holding brake
+(`drives.device_control.DeviceControl`), the numerics of a cycle (`drives.axis.ServoAxis`), and the reactions to
+lost communication and to a failing sensor. Every CiA-301 service (NMT, SYNC, PDO, SDO, heartbeat, EMCY) is
+`drives.slave.SlaveNode`'s: this module handles no frame itself. Written from CiA-402, never from
+`hilgate.fieldbus`; it reads no clock (time comes in as `now_s`), does not log, and never raises out of
+`on_frame`/`tick` for bad input.
 """
 
 from __future__ import annotations
@@ -284,7 +285,8 @@ class EmulatedDrive(SlaveNode):
 
     counters: DriveCounters
 
-    __slots__ = ("axis", "control", "load", "params", "counts_per_turn", "peak_torque_nm")
+    __slots__ = ("axis", "control", "load", "params", "counts_per_turn", "peak_torque_nm", "_sync_period_s",
+                 "_setpoint_period_s")
 
     # the process values (held by the axis) and the CiA-402 state (held by device control), read-only
     controlword: _Delegated[int] = _Delegated("axis", "controlword")
@@ -319,6 +321,7 @@ class EmulatedDrive(SlaveNode):
             braking_damping_nms=params.braking_damping_nms, standstill_velocity_rad_s=params.standstill_velocity_rad_s,
             braking_integral_per_s=params.braking_integral_per_s, clock=self)
         # the bench drive when any effect is on; with every effect off, the ideal axis (exactly the same numbers)
+        self._sync_period_s = self._setpoint_period_s = 0.0  # 0x1006 (s; 0 = not set), the period in use
         self.axis = axis = (EffectsServoAxis(load, counters, node_id=node_id, params=params, **axis_args)
                             if params.has_effects() else ServoAxis(load, counters, **axis_args))
         super().__init__(
@@ -359,6 +362,7 @@ class EmulatedDrive(SlaveNode):
         axis.target_torque = 0
         axis.mode_of_operation = axis.mode_display = int(self.od.entry(0x6060, 0).default)
         self._refresh_torque_scale()
+        self._refresh_setpoint_period()  # (0x60C2 back at its default)
         self.control.reset(now_s)
         init_s = self.params.initialisation_time_s
         if init_s > 0.0:
@@ -375,7 +379,27 @@ class EmulatedDrive(SlaveNode):
         self.control.brake_step(now_s)
 
     def _cycle_period_changed(self, period_s: float) -> None:
-        self.axis.set_cycle_period(period_s)
+        self._sync_period_s = period_s
+        self._refresh_setpoint_period()
+
+    def _refresh_setpoint_period(self, value: int | None = None, index: int | None = None) -> None:
+        """The period of the torque set points, which the axis's numerics use: the interpolation time period
+        0x60C2 (sub 1 value x 10^(sub 2 index) s) when its value is not 0, else the communication cycle period
+        0x1006 (0 there too: the axis measures it between SYNCs). `value` / `index`: a sub-index being written."""
+        od = self.od
+        if (0x60C2, 1) in od:
+            value = int(od.get(0x60C2, 1)) if value is None else value
+            if index is None:
+                index = int(od.get(0x60C2, 2)) if (0x60C2, 2) in od else None
+        period_s = value * 10.0 ** index if value and index is not None else 0.0
+        self._setpoint_period_s = period_s if period_s > 0.0 else self._sync_period_s
+        self.axis.set_cycle_period(self._setpoint_period_s)
+
+    @property
+    def setpoint_period_s(self) -> float:
+        """The period of the torque set points in use (s): 0x60C2 when its value is not 0, else 0x1006; 0 when
+        neither is set (the axis then measures the time between SYNCs)."""
+        return self._setpoint_period_s
 
     def _input_failed(self) -> None:
         """The load returned a non-finite state or failed: a sensor fault."""
@@ -432,6 +456,8 @@ class EmulatedDrive(SlaveNode):
         hook(0x6072, 0, writer=self._torque_setting_writer(0x6072))
         hook(0x6076, 0, writer=self._torque_setting_writer(0x6076))
         hook(0x6077, 0, reader=lambda: axis.torque_actual, attr="torque_actual")
+        hook(0x60C2, 1, writer=self._interpolation_time_writer(1))
+        hook(0x60C2, 2, writer=self._interpolation_time_writer(2))
 
     def _pdo_writer_of(self, e: OdEntry) -> Callable[[Any], None] | None:
         if e.index == 0x6040 and e.subindex == 0:
@@ -490,6 +516,17 @@ class EmulatedDrive(SlaveNode):
             self.od.set(index, 0, value)  # store first so that the new scale / limit sees it
             self._refresh_torque_scale()
             self.control.apply_torque()
+            return 0
+
+        return write
+
+    def _interpolation_time_writer(self, sub: int) -> Writer:
+        """0x60C2 sub 1 (value) or 2 (index; its range is the EDS's): the set points' period from the new value."""
+        def write(value: int, now_s: float) -> int:
+            if sub == 1:
+                self._refresh_setpoint_period(value=value)
+            else:
+                self._refresh_setpoint_period(index=value)
             return 0
 
         return write

@@ -1,10 +1,10 @@
 """Fieldbus layer, the CiA-402 servo-drive profile of the master: what the master does for each axis.
 
 `ServoAxes` owns, for the axes (the first nodes of the master), the SDO configuration of a drive
-(0x1005/0x1006/0x1016/0x1017, mode 10 = cyclic synchronous torque checked through 0x6061, 0x6072, 0x6076
-read back, 0x605A/0x605E/0x6007), the outputs decoded from the TPDOs in SI units (`position_rad`,
-`velocity_rad_s`, `torque_actual_nm`, `statusword`, `state`), the CiA-402 state handling (`Axis402` per
-axis, `request_state`), and the RPDOs (controlword + target torque in per mille of 0x6076, clipped to
+(0x1005/0x1006/0x1016/0x1017, 0x60C2 where the drive has it, mode 10 = cyclic synchronous torque checked through
+0x6061, 0x6072, 0x6076 read back, 0x605A/0x605E/0x6007), the outputs decoded from the TPDOs in SI units
+(`position_rad`, `velocity_rad_s`, `torque_actual_nm`, `statusword`, `state`), the CiA-402 state handling
+(`Axis402` per axis, `request_state`), and the RPDOs (controlword + target torque in per mille of 0x6076, clipped to
 0x6072, forced to 0 for an axis that is not OPERATION ENABLED). It works on the master's process image
 and sends through the batch interface it is given; it never reads a clock and never raises in the hot
 path (`set_torque_nm`, `update`, `send_rpdos`: a failed send is counted in `send_errors`).
@@ -29,7 +29,7 @@ import numpy as np
 
 from hilgate.canframe import Frame
 from hilgate.compiled import compile_all, f64
-from hilgate.errors import ConfigurationCheckError
+from hilgate.errors import ConfigurationCheckError, SdoAbortedError
 from hilgate.fieldbus.axis_spec import AxisSpec
 from hilgate.fieldbus.cia402 import REQUESTABLE_STATES, Axis402, State402, next_controlwords
 from hilgate.fieldbus.codec import SYNC_COB_ID, DataType
@@ -40,6 +40,24 @@ from hilgate.fieldbus.sdo import SdoClient
 from hilgate.fieldbus.waiter import Waiter
 
 MODE_CYCLIC_SYNCHRONOUS_TORQUE = 10  # 0x6060 value (CiA 402-2 table 35)
+_NO_OBJECT = (0x0602_0000, 0x0609_0011)  # SDO aborts: object / sub-index does not exist
+
+
+def interpolation_time(period_us: int) -> tuple[int, int]:
+    """The interpolation time period 0x60C2 of a cycle of `period_us` µs (> 0): (sub 1 value 1..255, sub 2 index
+    -6..0) with value x 10^index s equal to the period, the largest index that is exact (1 ms: (1, -3); 500 µs:
+    (5, -4)); a period that no pair gives exactly gets the nearest one of the finest index that fits."""
+    if period_us <= 0:
+        raise ValueError(f"period (={period_us} us) must be > 0")
+    for index in range(0, -7, -1):
+        scale = 10 ** (6 + index)  # µs per unit at this index
+        if period_us % scale == 0 and 1 <= period_us // scale <= 255:
+            return period_us // scale, index
+    for index in range(-6, 1):
+        value = round(period_us / 10 ** (6 + index))
+        if 1 <= value <= 255:
+            return value, index
+    return 255, 0  # longer than 255 s: the longest the object holds
 _TWO_PI = 2.0 * math.pi
 
 # hot-path plans (precompiled at construction)
@@ -112,13 +130,24 @@ class ServoAxes:
     # -- configuration stage (blocking, raises) --------------------------------------------------------
     def configure_axis(self, sdo: SdoClient, axis: AxisSpec, waiter: Waiter, *, period_s: float,
                        master_node_id: int, master_consumer_ms: int, sdo_timeout_s: float) -> None:
-        """Per drive, over SDO, each value read back: 0x1005 (SYNC COB-ID 0x80), 0x1006 (period, us),
-        0x1016:1 (the master's heartbeat), 0x1017 (producer heartbeat), 0x6060 = 10 and 0x6061 checked,
-        0x6072, 0x6076 read and checked against rated_torque_mnm, 0x605A / 0x605E / 0x6007, extra_sdo,
-        then the PDO maps (with each RPDO's event timer when `rpdo_timeout_ms` is set).
-        Raises ConfigurationCheckError, SdoAbortedError, HilgateTimeoutError."""
+        """Per drive, over SDO, each value read back: 0x1005 (SYNC COB-ID 0x80), 0x1006 (period, us), the
+        interpolation time period 0x60C2:2 then :1 (the period again, `interpolation_time`; skipped for a
+        drive without the object: the first write aborted with 0x06020000 or 0x06090011), 0x1016:1 (the
+        master's heartbeat), 0x1017 (producer heartbeat), 0x6060 = 10 and 0x6061 checked, 0x6072, 0x6076
+        read and checked against rated_torque_mnm, 0x605A / 0x605E / 0x6007, extra_sdo, then the PDO maps
+        (with each RPDO's event timer when `rpdo_timeout_ms` is set). Raises ConfigurationCheckError,
+        SdoAbortedError, HilgateTimeoutError."""
         write_checked(sdo, waiter, 0x1005, 0, SYNC_COB_ID)  # SYNC consumer, not producer (bit 30 = 0)
-        write_checked(sdo, waiter, 0x1006, 0, round(period_s * 1e6))
+        period_us = round(period_s * 1e6)
+        write_checked(sdo, waiter, 0x1006, 0, period_us)
+        value, index = interpolation_time(period_us)
+        try:  # the index first: with the value still 0 the drive does not take a half-written period
+            write_checked(sdo, waiter, 0x60C2, 2, index, DataType.INTEGER8)
+        except SdoAbortedError as err:
+            if err.code not in _NO_OBJECT:
+                raise
+        else:
+            write_checked(sdo, waiter, 0x60C2, 1, value, DataType.UNSIGNED8)
         write_checked(sdo, waiter, 0x1016, 1, (master_node_id << 16) | master_consumer_ms)
         write_checked(sdo, waiter, 0x1017, 0, axis.heartbeat_producer_ms)
         write_checked(sdo, waiter, 0x6060, 0, MODE_CYCLIC_SYNCHRONOUS_TORQUE)

@@ -15,6 +15,7 @@ import can
 import canopen
 import pytest
 
+from drives.templates import DEFAULT_EDS_PATH
 from hilgate.errors import SdoAbortedError
 from hilgate.fieldbus.axis_spec import DEFAULT_RPDOS, DEFAULT_TPDOS_CLASSIC, AxisSpec
 from hilgate.fieldbus.codec import DataType
@@ -63,6 +64,9 @@ def test_the_master_boots_and_configures_a_canopen_slave(network_and_bus):
 
     assert u32(stored(0x1005)) == 0x80  # SYNC consumer of 0x080, not producer
     assert u32(stored(0x1006)) == 2000  # us
+    # the interpolation time period, the cycle again: 2 x 10^-3 s, the index written before the value
+    assert (stored(0x60C2, 1), stored(0x60C2, 2)) == (b"\x02", struct.pack("<b", -3))
+    assert [(i, s) for i, s, _ in writes if i == 0x60C2] == [(0x60C2, 2), (0x60C2, 1)]
     assert u32(stored(0x1016, 1)) == 0x7F << 16 | 30  # the master's heartbeat, 3 x 10 ms
     assert stored(0x1017) == struct.pack("<H", 20)
     assert stored(0x6060) == b"\x0a" and stored(0x6061) == b"\x0a"  # cyclic synchronous torque
@@ -87,6 +91,27 @@ def test_the_master_boots_and_configures_a_canopen_slave(network_and_bus):
     assert u32(slave.get_data(0x1401, 1)) & 0x8000_0000  # the unused RPDO2 stays destroyed
     master.start()
     assert wait_until(lambda: slave.nmt.state == "OPERATIONAL")
+
+
+def test_a_slave_without_0x60c2_is_configured_without_it(network_and_bus, tmp_path):
+    """0x60C2 is written only where the drive has it: an abort 'object does not exist' on its first write skips
+    it, and the configuration goes on."""
+    network, bus = network_and_bus
+    text = DEFAULT_EDS_PATH.read_text()
+    sections = text.split("\n[")
+    kept = [s for s in sections if not s.startswith("60C2")]
+    eds = tmp_path / "no-60c2.eds"
+    eds.write_text("\n[".join(kept).replace("36=0x60C2\n37=0x6502", "36=0x6502").replace(
+        "SupportedObjects=37", "SupportedObjects=36"))
+    slave, writes = local_slave(network, eds_path=eds)
+    assert 0x60C2 not in slave.object_dictionary
+    master = Master(buses={"bus": bus}, axes=[AXIS], period_s=PERIOD_S, master_heartbeat_ms=10, sdo_timeout_s=0.5)
+    waiter = RealtimeWaiter()
+    master.boot(waiter, 2.0)
+    master.configure(waiter)
+    assert master.lifecycle is Lifecycle.CONFIGURED
+    assert not [w for w in writes if w[0] == 0x60C2]
+    assert slave.data_store[0x6060][0] == b"\x0a"  # what comes after it was written
 
 
 def test_the_sdo_client_on_segmented_and_aborted_transfers_of_a_canopen_server(network_and_bus):

@@ -560,3 +560,28 @@ def test_fuzz_collect_100k_random_frames(active) -> None:
     assert got["malformed"] == want["malformed"]
     assert sum(v for k, v in got.items() if k != "frames_rx") == got["frames_rx"]  # every frame counted once
     assert len(master.events) <= master.max_events
+
+
+# -- the interpolation time period 0x60C2 of a cycle --------------------------------------------------------
+
+
+@pytest.mark.parametrize(("period_us", "pair"), [
+    (1000, (1, -3)), (500, (5, -4)), (2000, (2, -3)), (250, (25, -5)), (125, (125, -6)), (1500, (15, -4)),
+    (1, (1, -6)), (255_000_000, (255, 0)),
+    (333, (33, -5)),  # no exact pair: the nearest at the finest index that holds it
+    (300_000_000, (255, 0)),  # longer than the object holds
+])
+def test_interpolation_time_of_a_period(period_us: int, pair: tuple[int, int]) -> None:
+    from hilgate.fieldbus.servo import interpolation_time
+
+    assert interpolation_time(period_us) == pair
+    value, index = pair
+    if period_us not in (333, 300_000_000):
+        assert value * 10 ** (6 + index) == period_us  # exact (and the pair names the coarsest exact index)
+
+
+def test_interpolation_time_refuses_a_period_that_is_not_positive() -> None:
+    from hilgate.fieldbus.servo import interpolation_time
+
+    with pytest.raises(ValueError, match="period"):
+        interpolation_time(0)
