@@ -154,6 +154,15 @@ def cycle_clock(kind: str, *, period_s: float, start_s: float,
     raise LifecycleError(f"unknown clock '{kind}' (lockstep or realtime)")
 
 
+def prefaulted_zeros(shape: int | tuple[int, ...], dtype: Any) -> np.ndarray:
+    """Zeros whose memory pages are all written now, for memory that a cycle fills. `np.zeros` of a large array
+    gets pages that the kernel maps only at their first write: each 4 KiB page of it would cost a page fault inside
+    some cycle (a few µs, tens in a virtual machine), as a real-time loop must not."""
+    arr = np.empty(shape, dtype=dtype)
+    arr.view(np.uint8).fill(0)
+    return arr
+
+
 @dataclass
 class CycleStats:
     """Per-cycle timings, preallocated; summarised in µs by `summary()`."""
@@ -170,14 +179,14 @@ class CycleStats:
     skipped_periods: int = 0  # realtime: periods without a cycle after a stall (RealtimeClock)
 
     def __post_init__(self) -> None:
-        self.compute_ns = np.zeros(self.capacity, dtype=np.int64)
-        self.period_ns = np.zeros(self.capacity, dtype=np.int64)
-        self.lateness_ns = np.zeros(self.capacity, dtype=np.int64)
+        self.compute_ns = prefaulted_zeros(self.capacity, np.int64)
+        self.period_ns = prefaulted_zeros(self.capacity, np.int64)
+        self.lateness_ns = prefaulted_zeros(self.capacity, np.int64)
 
     def split(self, name: str) -> np.ndarray:
         arr = self.split_ns.get(name)
         if arr is None:
-            arr = self.split_ns[name] = np.zeros(self.capacity, dtype=np.int64)
+            arr = self.split_ns[name] = prefaulted_zeros(self.capacity, np.int64)
         return arr
 
     def record(self, *, compute_ns: int, lateness_ns: int, period_ns: int, frames_ns: int, task_ns: int,

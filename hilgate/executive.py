@@ -156,6 +156,16 @@ class Hooks(Protocol):
 Guard = Callable[[float, np.ndarray, np.ndarray], "TaskStatus | None"]
 
 
+def _prepare_splits(stats: CycleStats, hooks: _HookSet, task: Any) -> None:
+    """Every timing split's array now (before the loop), in the order the cycles would make them: each is a few
+    hundred KiB whose pages are written when it is made (`CycleStats.split`), not in the first cycle recording it."""
+    stats.split("frames")
+    stats.split("task")
+    hooks.prepare(stats)
+    for name in getattr(task, "timings_ns", {}):
+        stats.split(name)
+
+
 class _HookSet:
     """The executive's hooks, called after each cycle; those with a `split_name` attribute are timed on their
     own into `stats.split(split_name)`, all of them together into `stats.split("hooks")`."""
@@ -175,6 +185,11 @@ class _HookSet:
                        for h, name in zip(self.hooks, self._split_names, strict=True)]
         self._all = s.split("hooks")
         self._stats = s
+
+    def prepare(self, s: CycleStats) -> None:
+        """The hooks' split arrays in `s` now (before the loop), as their first `run` would make them."""
+        if self.hooks and s is not self._stats:
+            self._arrays(s)
 
     def run(self, ex: Executive, now_s: float, i: int) -> None:
         if not self.hooks:
@@ -407,6 +422,7 @@ class Executive:
             st = prepare(self.master.position_rad)
             if not st.ok:
                 self.event(None, "prepare", detail=st.reason)
+        _prepare_splits(self.stats, self._hooks, self.task)
         self._set_phase(Phase.ENABLING, None)
         S = self._State402
         self.master.request_state(S.OPERATION_ENABLED)

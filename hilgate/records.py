@@ -41,6 +41,7 @@ from typing import IO, Any
 import numpy as np
 
 from hilgate.canframe import batch_io
+from hilgate.cycle import prefaulted_zeros
 from hilgate.errors import ConfigError
 
 RECORD_FORMAT = "hilgate-run-record"
@@ -98,7 +99,7 @@ class RecordWriter:
             self._thread.start()
 
     def _new_batch(self) -> _Batch:
-        rows = np.zeros(self.batch_rows, dtype=self.dtype)
+        rows = prefaulted_zeros(self.batch_rows, self.dtype)  # (a cycle fills it)
         return _Batch(rows, rows.view(np.uint8).reshape(self.batch_rows, self.dtype.itemsize),
                       {name: rows[name] for name, _dt, _shape in self.fields})
 

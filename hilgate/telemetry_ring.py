@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hilgate.cycle import prefaulted_zeros
 from hilgate.errors import ConfigError
 from hilgate.executive import Phase
 from hilgate.records import FieldSpec
@@ -41,9 +42,9 @@ class SampleRing:
             raise ConfigError(f"telemetry queue (={capacity}) must be >= 1")
         self.layout = layout
         self.capacity = capacity
-        self.rows = np.zeros(capacity, dtype=layout.dtype)
+        self.rows = prefaulted_zeros(capacity, layout.dtype)  # (the cycle writes it)
         self.cols: dict[str, np.ndarray] = {name: self.rows[name] for name in layout.names}
-        self.cycle = np.zeros(capacity, dtype=np.int64)
+        self.cycle = prefaulted_zeros(capacity, np.int64)
         self.head = 0  # written by the producer only
         self.tail = 0  # written by the consumer only
 

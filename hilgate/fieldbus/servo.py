@@ -65,8 +65,14 @@ _SendMany = Callable[[Sequence[can.Message]], None]
 # pack_into, buffer, offset, axis, lo, hi
 _PairWriter = tuple[Callable[..., None], bytearray, int, int, int, int]
 _CwWriter = tuple[Callable[..., None], bytearray, int, int]  # pack_into, buffer, offset, axis
-# pack_into of the whole RPDO buffer, the buffer, its values (controlword, torque of each axis)
-_FastRpdo = tuple[Callable[..., None], bytearray, list[int]]
+# pack of the whole RPDO buffer (its bytes copied in) or else pack_into of it, the buffer, its values (controlword,
+# torque of each axis)
+_FastRpdo = tuple[Callable[..., bytes] | None, Callable[..., None] | None, bytearray, list[int]]
+# CPython 3.11 puts every freed tuple of exactly 20 items on a free list (up to 2000) that it never takes one back
+# from: a call with 20 positional arguments in every cycle takes fresh memory for its first 2000 cycles, a page
+# fault every 20 cycles or so, inside the cycle. The one-call packing never makes a tuple of that size: pack(*values)
+# (2n items), or pack_into(buffer, 0, *values) (2n + 2) when 2n is 20.
+_UNREUSED_TUPLE_SIZE = 20
 # per bus: send_many, and per RPDO its COB-ID, image buffer, slice of it, FD flag
 _RpdoBus = tuple[_SendMany, list[int], list[bytearray], list[slice], list[bool]]
 
@@ -282,11 +288,14 @@ class ServoAxes:
         fast = self._rpdo_fast
         packed = False
         if fast is not None:  # every RPDO is controlword + torque of one axis, in one buffer: one pack call
-            pack_into, buffer, values = fast
+            pack, pack_into, buffer, values = fast
             values[0::2] = cws
             values[1::2] = map(mul, torques, enabled)  # 0 where not OPERATION ENABLED
             try:
-                pack_into(buffer, 0, *values)
+                if pack is not None:
+                    buffer[:] = pack(*values)  # (the same length: the buffer is not resized)
+                elif pack_into is not None:
+                    pack_into(buffer, 0, *values)
                 packed = True
             except struct.error:  # a torque outside its field (set around set_torque_nm): clipped below
                 pass
@@ -318,8 +327,9 @@ class ServoAxes:
     def _compile_rpdo_fast_plan(self) -> _FastRpdo | None:
         """The one-call packing of `send_rpdos` when the RPDO image is one buffer of controlword + target
         torque pairs, one per axis in axis order, back to back (the default mapping), and every torque set
-        through `set_torque_nm` (within +-0x6072) fits its field: (pack_into of the whole buffer, the buffer,
-        the list of its values: controlword then torque per axis). None for any other mapping (then the
+        through `set_torque_nm` (within +-0x6072) fits its field: (pack of the whole buffer or, for 10
+        axes, None; None or pack_into of it; the buffer; the list of its values: controlword then torque per
+        axis). None for any other mapping (then the
         field writers run)."""
         pairs, cw_only, torque_only = self._rpdo_writers
         if cw_only or torque_only or not pairs:
@@ -341,7 +351,11 @@ class ServoAxes:
         if [x[1] for x in by_offset] != list(range(self.n)):
             return None
         pair_fmt = formats.pop().lstrip("<")
-        return struct.Struct("<" + pair_fmt * self.n).pack_into, buffer, [0] * (2 * self.n)
+        packer = struct.Struct("<" + pair_fmt * self.n)
+        values = [0] * (2 * self.n)
+        if len(values) == _UNREUSED_TUPLE_SIZE:  # pack(*values) would make the 20-item tuple
+            return None, packer.pack_into, buffer, values
+        return packer.pack, None, buffer, values
 
     def _compile_rpdo_writers(self) -> tuple[list[_PairWriter], list[_CwWriter], list[_PairWriter]]:
         """How each axis's controlword (0x6040) and target torque (0x6071) get into the RPDO image:

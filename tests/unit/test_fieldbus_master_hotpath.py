@@ -146,6 +146,55 @@ def test_rpdo_bytes_for_any_mapping(rpdos: tuple, plain: bool) -> None:
         assert master.counters["rpdo_tx"] == len(want) and master.counters["send_errors"] == 0
 
 
+@pytest.mark.parametrize("n", [3, 9, 10])
+def test_the_one_call_rpdo_packing_of_9_and_10_axes(n: int) -> None:
+    """The default mapping's one-call packing for any axis count (9 axes: pack of 18 values; 10: pack_into, so that
+    no call has 20 positional arguments): the bytes of the per-axis formula."""
+    axes = [axis_spec(f"m{i}", i + 1, "b0" if i % 2 else "b1") for i in range(n)]
+    with started(axes) as (master, peers):
+        assert master.servo._rpdo_fast is not None
+        master.request_state(State402.OPERATION_ENABLED)
+        report_states(master, peers, [0x0037] * n)
+        torques = [((-1) ** a) * 0.01 * (a + 1) for a in range(n)]
+        master.set_torque_nm(np.array(torques))
+        assert master.send_rpdos(0.0) is True
+        got = {cob: data for bus in peers.values() for cob, data, _ in drain(bus)}
+        want = {0x200 + a + 1: struct.pack("<Hh", 0x0F, int(master.torque_permille[a])) for a in range(n)}
+        assert got == want and all(int(master.torque_permille[a]) != 0 for a in range(n))
+
+
+def test_sending_the_rpdos_of_9_axes_keeps_no_memory() -> None:
+    """With the garbage collector off, as in the cycle loop: the RPDOs of 300 cycles leave nothing allocated behind
+    (CPython 3.11 keeps every freed 20-item tuple; a 20-argument call each cycle kept one per cycle)."""
+    import gc
+    import tracemalloc
+
+    axes = [axis_spec(f"m{i}", i + 1, "b0") for i in range(9)]
+    with started(axes) as (master, peers):
+        master.request_state(State402.OPERATION_ENABLED)
+        report_states(master, peers, [0x0037] * 9)
+        master.set_torque_nm(np.full(9, 0.1))
+        bus = peers["b0"]
+        was = gc.isenabled()
+        gc.disable()
+        tracemalloc.start()
+        try:
+            for _ in range(20):  # warm (first-call caches)
+                master.send_rpdos(0.0)
+                list(drain(bus))
+            before = tracemalloc.take_snapshot()
+            for _ in range(300):
+                master.send_rpdos(0.0)
+                list(drain(bus))
+            after = tracemalloc.take_snapshot()
+        finally:
+            tracemalloc.stop()
+            if was:
+                gc.enable()
+        grown = [d for d in after.compare_to(before, "filename") if "servo.py" in d.traceback[0].filename]
+        assert sum(d.count_diff for d in grown) < 30, grown
+
+
 def test_rpdo_torque_outside_its_field_is_clipped_not_raised() -> None:
     """A per-mille torque written into `torque_permille` around set_torque_nm, beyond the 16-bit field: the
     one-call packing of the default mapping cannot take it; the RPDOs still go out, clipped to the field."""
