@@ -5,6 +5,8 @@ Reports, from one run each:
   (median, p99 µs) split into frames (SYNC, collect, RPDOs), FK, control law and hooks (record/telemetry),
   and the far side of the bus (nine emulated drives + MuJoCo plant) per cycle, the recorder per cycle and the
   idle work between cycles (the frame log's encoding);
+- the host during the lockstep run (/proc/stat, all CPUs): the per cent of CPU time stolen by the hypervisor (of
+  all, and of the time busy or stolen) and busy, which the percentiles' noise follows;
 - realtime at 2 kHz (in-process, the same work against absolute monotonic deadlines): lateness
   percentiles (p99, p99.9, max) and the overrun count. Overruns are measured, not treated as faults here
   (max_consecutive_overruns is raised for the benchmark);
@@ -51,6 +53,30 @@ def _run(clock: str, duration_s: float | None, out: Path) -> dict[str, Any]:
                               extra_overrides={"executive": {"max_consecutive_overruns": 100000}}))
 
 
+def _cpu_ticks() -> list[int] | None:
+    """The machine's CPU time in clock ticks by kind, all CPUs (/proc/stat `cpu`: user nice system idle iowait irq
+    softirq steal ...); None where there is no /proc/stat."""
+    try:
+        with open("/proc/stat") as fh:
+            return [int(x) for x in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+
+
+def _host_share(before: list[int] | None, after: list[int] | None) -> dict[str, float] | None:
+    """Of the machine's CPU time between two `_cpu_ticks`: the share the hypervisor gave to others (steal) and the
+    share busy here, in per cent: the host's part in the noise of the cycle's percentiles."""
+    if before is None or after is None:
+        return None
+    d = [b - a for a, b in zip(before, after, strict=True)]
+    total = sum(d)
+    if total <= 0:
+        return None
+    busy = d[0] + d[1] + d[2] + d[5] + d[6]
+    return {"steal_pct": 100.0 * d[7] / total, "busy_pct": 100.0 * busy / total,
+            "steal_pct_of_busy": 100.0 * d[7] / max(1, busy + d[7])}
+
+
 def in_process(duration_s: float | None, realtime_s: float) -> dict[str, Any]:
     """The lockstep and realtime figures of this checkout, in this process."""
     res: dict[str, Any] = {}
@@ -61,7 +87,9 @@ def in_process(duration_s: float | None, realtime_s: float) -> dict[str, Any]:
     res["compile_all_s_in_process"] = time.perf_counter() - t0
     res["kernels"] = report.kernels
     with tempfile.TemporaryDirectory() as tmp:
+        ticks0 = _cpu_ticks()
         s = _run("lockstep", duration_s, Path(tmp) / "lockstep")
+        host = _host_share(ticks0, _cpu_ticks())
         c = s["cycle"]
         res["lockstep"] = {
             "cycles": s["cycles"], "sim_s": s["sim_s"], "wall_s": s["wall_s"], "speed_factor": s["speed_factor"],
@@ -70,6 +98,7 @@ def in_process(duration_s: float | None, realtime_s: float) -> dict[str, Any]:
             "peer_us_per_cycle": s["peer_us_per_cycle"], "recorder_us_per_cycle": s["recorder_us_per_cycle"],
             "idle_us_per_cycle": c.get("idle_us_per_cycle"),
             "faults": s["faults"], "position_rmse_mm": s["position_rmse_mm"],
+            "host": host,
         }
         r = _run("realtime", realtime_s, Path(tmp) / "realtime")
         rc = r["cycle"]
@@ -217,6 +246,7 @@ FIGURES = [
     ("recorder µs/cycle", ("lockstep", "recorder_us_per_cycle")),
     ("idle work µs/cycle (frame log)", ("lockstep", "idle_us_per_cycle")),
     ("lockstep speed factor", ("lockstep", "speed_factor")),
+    ("host CPU stolen % of busy", ("lockstep", "host", "steal_pct_of_busy")),
     ("realtime lateness p99 µs", ("realtime", "lateness_us", "p99")),
     ("realtime lateness p99.9 µs", ("realtime", "lateness_us", "p99_9")),
     ("realtime lateness max µs", ("realtime", "lateness_us", "max")),
