@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mmap
 import resource
 import sys
 
@@ -22,8 +23,10 @@ def _faults_writing(arr: np.ndarray) -> int:
 
 
 def test_prefaulted_zeros_takes_no_page_fault_when_written() -> None:
-    fresh = np.zeros(N, dtype=np.int64)  # the kernel maps its pages at the first write: the measure sees them
-    assert _faults_writing(fresh) > N * 8 // 4096 // 2
+    # fresh anonymous memory (as np.zeros may get from the allocator): the kernel maps its pages at their first
+    # write, and the measure sees them
+    fresh = mmap.mmap(-1, N * 8)
+    assert _faults_writing(np.frombuffer(fresh, dtype=np.int64)) > N * 8 // 4096 // 2
     arr = prefaulted_zeros(N, np.int64)
     assert not arr.any() and arr.dtype == np.int64 and arr.shape == (N,)
     assert _faults_writing(arr) < 4
