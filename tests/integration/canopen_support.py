@@ -144,22 +144,46 @@ def open_peer(*, eds_path: str | Path = DEFAULT_EDS_PATH, **params: Any) -> Iter
     assert emulator.counters.handler_errors == 0, emulator.last_error
 
 
-def reset_and_wait_for_bootup(node: canopen.RemoteNode, command: int = 0x82) -> None:
-    """NMT reset communication (or `command`) to the node, through canopen, and its boot-up seen by canopen."""
+# canopen's waits for a device, for a loaded machine (its defaults: SDO 0.3 s; the 402 profile's state switches
+# 0.2-0.8 s): what the tests check is that the state comes, not how soon
+PATIENT = {"TIMEOUT_RESET_FAULT": 5.0, "TIMEOUT_SWITCH_OP_MODE": 5.0, "TIMEOUT_SWITCH_STATE_FINAL": 8.0,
+           "TIMEOUT_SWITCH_STATE_SINGLE": 4.0, "TIMEOUT_CHECK_TPDO": 2.0}
+SDO_RESPONSE_TIMEOUT_S = 2.0
+
+_Node = TypeVar("_Node", bound=canopen.RemoteNode)
+
+
+def patient(node: _Node) -> _Node:
+    """`node` with canopen's response and state-switch timeouts raised (PATIENT, SDO_RESPONSE_TIMEOUT_S)."""
+    node.sdo.RESPONSE_TIMEOUT = SDO_RESPONSE_TIMEOUT_S
+    for name, value in PATIENT.items():
+        if hasattr(node, name):
+            setattr(node, name, value)
+    return node
+
+
+def reset_and_wait_for_bootup(node: canopen.RemoteNode, command: int = 0x82, attempts: int = 3) -> None:
+    """NMT reset communication (or `command`) to the node, through canopen, and its boot-up seen by canopen. The
+    waiter must be listening before the boot-up comes: on a loaded machine it may not be yet, so the reset is sent
+    again, up to `attempts` times (a second reset of a node that booted is harmless)."""
     failure: list[BaseException] = []
+    for _ in range(attempts):
+        failure.clear()
 
-    def wait() -> None:
-        try:
-            node.nmt.wait_for_bootup(3.0)
-        except BaseException as err:
-            failure.append(err)
+        def wait() -> None:
+            try:
+                node.nmt.wait_for_bootup(3.0)
+            except BaseException as err:
+                failure.append(err)
 
-    waiter = threading.Thread(target=wait)
-    waiter.start()
-    time.sleep(0.05)  # the waiter is listening before the drive answers
-    node.nmt.send_command(command)
-    waiter.join(5.0)
-    assert failure == []
+        waiter = threading.Thread(target=wait)
+        waiter.start()
+        time.sleep(0.1)  # the waiter is listening before the drive answers
+        node.nmt.send_command(command)
+        waiter.join(5.0)
+        if not failure and not waiter.is_alive():
+            return
+    assert failure == [], failure
 
 
 def sdo_abort_of(fn: Callable[..., object], *args: Any, **kwargs: Any) -> int | None:

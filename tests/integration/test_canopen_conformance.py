@@ -27,6 +27,7 @@ from tests.integration.canopen_support import (
     Peer,
     abort_code,
     open_peer,
+    patient,
     reset_and_wait_for_bootup,
     sdo_abort_of,
     wait_until,
@@ -47,7 +48,7 @@ def peer() -> Iterator[Peer]:
 
 @pytest.fixture
 def node(peer: Peer) -> canopen.RemoteNode:
-    node = canopen.RemoteNode(NODE, str(DEFAULT_EDS_PATH))
+    node = patient(canopen.RemoteNode(NODE, str(DEFAULT_EDS_PATH)))
     peer.network.add_node(node)
     reset_and_wait_for_bootup(node)
     return node
@@ -152,7 +153,7 @@ def test_read_of_a_write_only_object_aborts(tmp_path: Path):
     end = text.index("\n[", section + 1)
     eds.write_text(text[:section] + text[section:end].replace("AccessType=rww", "AccessType=wo") + text[end:])
     with open_peer(eds_path=eds) as peer:
-        node = canopen.RemoteNode(NODE, str(eds))
+        node = patient(canopen.RemoteNode(NODE, str(eds)))
         peer.network.add_node(node)
         assert sdo_abort_of(lambda: node.sdo.upload(0x6071, 0)) == 0x0601_0001
         node.sdo.download(0x6071, 0, I16(5))
@@ -445,7 +446,7 @@ def _variables(od: canopen.ObjectDictionary) -> list[cod.ODVariable]:
 
 def test_every_eds_object_has_the_type_access_default_and_mapping_the_drive_implements(peer):
     od = canopen.import_od(str(DEFAULT_EDS_PATH), node_id=NODE)
-    node = canopen.RemoteNode(NODE, od)
+    node = patient(canopen.RemoteNode(NODE, od))
     peer.network.add_node(node)
     reset_and_wait_for_bootup(node, 0x81)  # every object at its power-on value
     process_values = {0x6041, 0x6064, 0x606C, 0x6077}

@@ -18,6 +18,7 @@ from tests.integration.canopen_support import (
     SYNC_PERIOD_S,
     Peer,
     open_peer,
+    patient,
     reset_and_wait_for_bootup,
     wait_until,
 )
@@ -32,7 +33,7 @@ def peer() -> Iterator[Peer]:
 
 
 def test_canopen_sdo_client_reads_and_writes_objects(peer):
-    node = canopen.RemoteNode(NODE, str(DEFAULT_EDS_PATH))
+    node = patient(canopen.RemoteNode(NODE, str(DEFAULT_EDS_PATH)))
     peer.network.add_node(node)
     reset_and_wait_for_bootup(node)
     assert node.sdo[0x1000].raw == 0x00020192
@@ -62,7 +63,7 @@ def test_canopen_sdo_client_reads_and_writes_objects(peer):
 
 
 def test_canopen_pdo_configuration_and_the_402_profile_reach_operation_enabled(peer):
-    node = BaseNode402(NODE, str(DEFAULT_EDS_PATH))
+    node = patient(BaseNode402(NODE, str(DEFAULT_EDS_PATH)))
     peer.network.add_node(node)
     reset_and_wait_for_bootup(node)
     # canopen's p402 sends a controlword at once only through an asynchronous RPDO
@@ -99,7 +100,7 @@ def test_canopen_pdo_configuration_and_the_402_profile_reach_operation_enabled(p
 
 
 def test_canopen_402_fault_reset_after_an_injected_fault(peer):
-    node = BaseNode402(NODE, str(DEFAULT_EDS_PATH))
+    node = patient(BaseNode402(NODE, str(DEFAULT_EDS_PATH)))
     peer.network.add_node(node)
     reset_and_wait_for_bootup(node)
     node.rpdo.read()
@@ -123,7 +124,7 @@ def test_canopen_402_fault_reset_after_an_injected_fault(peer):
 def test_canopen_rpdo_event_timer_is_deadline_monitoring(peer):
     """RPDO1's event timer written by canopen's PDO configuration: once RPDOs stop for that long, the drive
     signals EMCY 0x8250 (RPDO timeout) and reacts per 0x6007 (1: fault); the next RPDO clears the error."""
-    node = BaseNode402(NODE, str(DEFAULT_EDS_PATH))
+    node = patient(BaseNode402(NODE, str(DEFAULT_EDS_PATH)))
     peer.network.add_node(node)
     reset_and_wait_for_bootup(node)
     node.rpdo.read()
