@@ -56,7 +56,8 @@ class FoxgloveLiveView:
     row it committed last (`RecordWriter.last_row`). `header_extra` adds to the record's header what the
     viewers read from it (axis_names, screw_lead_m, torque_limit_nm, tool_offset_m: see runview.run_info).
     Counters: samples_accepted, samples_dropped (ring full), samples_published, samples_unwatched (no
-    subscriber: not encoded), messages_logged, events_queued, events_dropped, events_published, errors.
+    subscriber: not encoded), messages_logged, events_queued, events_dropped, events_published, errors, pumps (the
+    publisher thread's passes).
 
     Raises ConfigError (bad rates, a ring of < 1 row, a record layout the ring cannot hold) and TransportError
     (the server cannot listen, e.g. the port is taken).
@@ -100,6 +101,7 @@ class FoxgloveLiveView:
         self.samples_accepted = self.samples_dropped = self.samples_published = self.samples_unwatched = 0
         self.messages_logged = self.events_queued = self.events_dropped = self.events_published = 0
         self.errors = 0
+        self.pumps = 0  # the publisher thread's passes over the queues (its first one comes right after the start)
         self._ex_events_seen = 0
         self._now_s = 0.0
         self._last_scene_slot = -1
@@ -229,6 +231,7 @@ class FoxgloveLiveView:
         try:
             while not self._stop.is_set():
                 self._pump()
+                self.pumps += 1
                 self._stop.wait(self.poll_s)
             self._pump()
         except Exception:  # pragma: no cover - a bug here must be loud and must not hang close()
@@ -241,7 +244,7 @@ class FoxgloveLiveView:
                 "samples_published": self.samples_published, "samples_unwatched": self.samples_unwatched,
                 "messages_logged": self.messages_logged, "events_queued": self.events_queued,
                 "events_dropped": self.events_dropped, "events_published": self.events_published,
-                "errors": self.errors, "ring_pending": self.ring.pending()}
+                "errors": self.errors, "ring_pending": self.ring.pending(), "pumps": self.pumps}
 
     def close(self) -> None:
         """Publish what is pending, then stop the server. Bounded by close_timeout_s; safe to call twice."""

@@ -144,7 +144,7 @@ def test_the_cycle_side_never_waits_and_counts_what_it_drops(tmp_path: Path) -> 
 
     live = FoxgloveLiveView(record=writer, port=0, queue=2, poll_s=30.0, rate_hz=100.0, event_capacity=3)
     try:
-        time.sleep(0.2)  # the publisher thread has run its first (empty) pump and waits poll_s
+        assert _wait(lambda: live.pumps >= 1)  # the publisher thread has run its first (empty) pump: it waits poll_s
         ex = Ex()
         for k in range(10):
             writer.cols["cycle"][writer.i] = k
