@@ -285,8 +285,7 @@ class EmulatedDrive(SlaveNode):
 
     counters: DriveCounters
 
-    __slots__ = ("axis", "control", "load", "params", "counts_per_turn", "peak_torque_nm", "_sync_period_s",
-                 "_setpoint_period_s")
+    __slots__ = ("axis", "control", "load", "params", "counts_per_turn", "peak_torque_nm", "_sync_period_s")
 
     # the process values (held by the axis) and the CiA-402 state (held by device control), read-only
     controlword: _Delegated[int] = _Delegated("axis", "controlword")
@@ -321,7 +320,7 @@ class EmulatedDrive(SlaveNode):
             braking_damping_nms=params.braking_damping_nms, standstill_velocity_rad_s=params.standstill_velocity_rad_s,
             braking_integral_per_s=params.braking_integral_per_s, clock=self)
         # the bench drive when any effect is on; with every effect off, the ideal axis (exactly the same numbers)
-        self._sync_period_s = self._setpoint_period_s = 0.0  # 0x1006 (s; 0 = not set), the period in use
+        self._sync_period_s = 0.0  # 0x1006 (s; 0 = not set), as the SYNC consumer last told it
         self.axis = axis = (EffectsServoAxis(load, counters, node_id=node_id, params=params, **axis_args)
                             if params.has_effects() else ServoAxis(load, counters, **axis_args))
         super().__init__(
@@ -382,24 +381,20 @@ class EmulatedDrive(SlaveNode):
         self._sync_period_s = period_s
         self._refresh_setpoint_period()
 
-    def _refresh_setpoint_period(self, value: int | None = None, index: int | None = None) -> None:
-        """The period of the torque set points, which the axis's numerics use: the interpolation time period
-        0x60C2 (sub 1 value x 10^(sub 2 index) s) when its value is not 0, else the communication cycle period
-        0x1006 (0 there too: the axis measures it between SYNCs). `value` / `index`: a sub-index being written."""
-        od = self.od
-        if (0x60C2, 1) in od:
-            value = int(od.get(0x60C2, 1)) if value is None else value
-            if index is None:
-                index = int(od.get(0x60C2, 2)) if (0x60C2, 2) in od else None
-        period_s = value * 10.0 ** index if value and index is not None else 0.0
-        self._setpoint_period_s = period_s if period_s > 0.0 else self._sync_period_s
-        self.axis.set_cycle_period(self._setpoint_period_s)
+    def _refresh_setpoint_period(self) -> None:
+        self.axis.set_cycle_period(self.setpoint_period_s)
 
     @property
     def setpoint_period_s(self) -> float:
-        """The period of the torque set points in use (s): 0x60C2 when its value is not 0, else 0x1006; 0 when
-        neither is set (the axis then measures the time between SYNCs)."""
-        return self._setpoint_period_s
+        """The period of the torque set points, which the axis's numerics use (s): the interpolation time period
+        0x60C2 (sub 1 value x 10^(sub 2 index) s) when its value is not 0, else the communication cycle period
+        0x1006; 0 when neither is set (the axis then measures the time between SYNCs)."""
+        od = self.od
+        if (0x60C2, 1) in od and (0x60C2, 2) in od:
+            value = int(od.get(0x60C2, 1))
+            if value:
+                return value * 10.0 ** int(od.get(0x60C2, 2))
+        return self._sync_period_s
 
     def _input_failed(self) -> None:
         """The load returned a non-finite state or failed: a sensor fault."""
@@ -453,11 +448,11 @@ class EmulatedDrive(SlaveNode):
         hook(0x6064, 0, reader=self._fresh_position, attr="position_actual")
         hook(0x606C, 0, reader=self._fresh_velocity, attr="velocity_actual")
         hook(0x6071, 0, reader=lambda: axis.target_torque, writer=self._sdo_target_torque, attr="target_torque")
-        hook(0x6072, 0, writer=self._torque_setting_writer(0x6072))
-        hook(0x6076, 0, writer=self._torque_setting_writer(0x6076))
+        hook(0x6072, 0, writer=self._setting_writer(0x6072, 0, self._torque_setting_changed))
+        hook(0x6076, 0, writer=self._setting_writer(0x6076, 0, self._torque_setting_changed))
         hook(0x6077, 0, reader=lambda: axis.torque_actual, attr="torque_actual")
-        hook(0x60C2, 1, writer=self._interpolation_time_writer(1))
-        hook(0x60C2, 2, writer=self._interpolation_time_writer(2))
+        hook(0x60C2, 1, writer=self._setting_writer(0x60C2, 1, self._refresh_setpoint_period))
+        hook(0x60C2, 2, writer=self._setting_writer(0x60C2, 2, self._refresh_setpoint_period))
 
     def _pdo_writer_of(self, e: OdEntry) -> Callable[[Any], None] | None:
         if e.index == 0x6040 and e.subindex == 0:
@@ -511,25 +506,20 @@ class EmulatedDrive(SlaveNode):
         self.control.apply_torque()
         return 0
 
-    def _torque_setting_writer(self, index: int) -> Writer:
+    def _setting_writer(self, index: int, sub: int, changed: Callable[[], None]) -> Writer:
+        """A writer that stores the value first (its range is the EDS's, checked before), then calls `changed`,
+        which reads it from the dictionary."""
         def write(value: int, now_s: float) -> int:
-            self.od.set(index, 0, value)  # store first so that the new scale / limit sees it
-            self._refresh_torque_scale()
-            self.control.apply_torque()
+            self.od.set(index, sub, value)
+            changed()
             return 0
 
         return write
 
-    def _interpolation_time_writer(self, sub: int) -> Writer:
-        """0x60C2 sub 1 (value) or 2 (index; its range is the EDS's): the set points' period from the new value."""
-        def write(value: int, now_s: float) -> int:
-            if sub == 1:
-                self._refresh_setpoint_period(value=value)
-            else:
-                self._refresh_setpoint_period(index=value)
-            return 0
-
-        return write
+    def _torque_setting_changed(self) -> None:
+        """0x6072 or 0x6076 written: the new scale and limit, on the torque applied now."""
+        self._refresh_torque_scale()
+        self.control.apply_torque()
 
     def _fresh_position(self) -> int:
         if not self.axis.refresh():

@@ -58,6 +58,8 @@ def interpolation_time(period_us: int) -> tuple[int, int]:
         if 1 <= value <= 255:
             return value, index
     return 255, 0  # longer than 255 s: the longest the object holds
+
+
 _TWO_PI = 2.0 * math.pi
 
 # hot-path plans (precompiled at construction)
@@ -327,10 +329,9 @@ class ServoAxes:
     def _compile_rpdo_fast_plan(self) -> _FastRpdo | None:
         """The one-call packing of `send_rpdos` when the RPDO image is one buffer of controlword + target
         torque pairs, one per axis in axis order, back to back (the default mapping), and every torque set
-        through `set_torque_nm` (within +-0x6072) fits its field: (pack of the whole buffer or, for 10
-        axes, None; None or pack_into of it; the buffer; the list of its values: controlword then torque per
-        axis). None for any other mapping (then the
-        field writers run)."""
+        through `set_torque_nm` (within +-0x6072) fits its field: (pack, pack_into, the buffer, the list of its
+        values: controlword then torque per axis), of which one of pack (the buffer's bytes) and pack_into is
+        None (`_UNREUSED_TUPLE_SIZE`). None for any other mapping (then the field writers run)."""
         pairs, cw_only, torque_only = self._rpdo_writers
         if cw_only or torque_only or not pairs:
             return None
