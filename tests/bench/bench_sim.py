@@ -7,6 +7,9 @@ Reports, from one run each:
   idle work between cycles (the frame log's encoding);
 - the host during the lockstep run (/proc/stat, all CPUs): the per cent of CPU time stolen by the hypervisor (of
   all, and of the time busy or stolen) and busy, which the percentiles' noise follows;
+- the host's own spread, just before the lockstep run: a fixed piece of plain Python work (the same
+  instructions every time, about the size of the gateway's compute) timed CALIBRATION_REPEATS times, median,
+  p99 and their ratio (`host.fixed_work_us`): what p99 / median the machine gives to work that never varies;
 - realtime at 2 kHz (in-process, the same work against absolute monotonic deadlines): lateness
   percentiles (p99, p99.9, max) and the overrun count. Overruns are measured, not treated as faults here
   (max_consecutive_overruns is raised for the benchmark);
@@ -77,6 +80,38 @@ def _host_share(before: list[int] | None, after: list[int] | None) -> dict[str, 
             "steal_pct_of_busy": 100.0 * d[7] / max(1, busy + d[7])}
 
 
+CALIBRATION_REPEATS = 20000
+
+
+def _fixed_work(n: int = 40) -> int:
+    """Plain Python work that never varies (dictionary, attribute and integer operations)."""
+    acc = 0
+    table: dict[int, int] = {}
+    for i in range(n):
+        for j in range(8):
+            acc = (acc * 31 + i * j) & 0xFFFF
+            table[j] = acc
+        acc += len(table)
+    return acc
+
+
+def host_spread(repeats: int = CALIBRATION_REPEATS) -> dict[str, float]:
+    """Median, p99, p99.9 (µs) of `_fixed_work` timed `repeats` times, and p99 / median."""
+    clock = time.perf_counter_ns
+    times = []
+    for _ in range(100):  # (warm)
+        _fixed_work()
+    for _ in range(repeats):
+        t0 = clock()
+        _fixed_work()
+        times.append(clock() - t0)
+    times.sort()
+    med = times[len(times) // 2] / 1000.0
+    p99 = times[int(0.99 * (len(times) - 1))] / 1000.0
+    return {"median": med, "p99": p99, "p99_9": times[int(0.999 * (len(times) - 1))] / 1000.0,
+            "p99_over_median": p99 / med}
+
+
 def in_process(duration_s: float | None, realtime_s: float) -> dict[str, Any]:
     """The lockstep and realtime figures of this checkout, in this process."""
     res: dict[str, Any] = {}
@@ -86,6 +121,7 @@ def in_process(duration_s: float | None, realtime_s: float) -> dict[str, Any]:
     report = compiled.compile_all()
     res["compile_all_s_in_process"] = time.perf_counter() - t0
     res["kernels"] = report.kernels
+    res["host"] = {"fixed_work_us": host_spread()}
     with tempfile.TemporaryDirectory() as tmp:
         ticks0 = _cpu_ticks()
         s = _run("lockstep", duration_s, Path(tmp) / "lockstep")
@@ -233,6 +269,8 @@ def measure(tree: Path, args: argparse.Namespace) -> dict[str, Any]:
 FIGURES = [
     ("gateway compute median µs", ("lockstep", "compute_us", "median")),
     ("gateway compute p99 µs", ("lockstep", "compute_us", "p99")),
+    ("host fixed work median µs", ("host", "fixed_work_us", "median")),
+    ("host fixed work p99 µs", ("host", "fixed_work_us", "p99")),
     ("frames median µs", ("lockstep", "split_us", "frames", "median")),
     ("frames p99 µs", ("lockstep", "split_us", "frames", "p99")),
     ("fk median µs", ("lockstep", "split_us", "fk", "median")),

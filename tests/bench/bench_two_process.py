@@ -3,8 +3,11 @@
 Part 1, the round trip: a child process echoes each frame (UnixBus, receive_all + send); the parent sends
 one frame and waits for the answer, `--pings` times, paced 0.3 ms apart. Two ways of waiting on each
 side: blocking in select() (what `hilgate drives` and the gateway's TPDO wait do), and spinning on
-non-blocking reads. Reports median, p90, p99 and max in µs. A 2 kHz cycle has 0.5 ms for SYNC →
-TPDOs → control → RPDOs; the round trip of this part is the floor of the first step.
+non-blocking reads. A third way, for comparison with what the `unix` interface costs: the same echo of one
+classic frame's 16 bytes (a Linux can_frame) through a one-slot mailbox in shared memory (multiprocessing's
+SharedMemory: a sequence number and the frame each way), both sides spinning on the sequence number; no system
+call per frame. Reports median, p90, p99 and max in µs. A 2 kHz cycle has 0.5 ms for SYNC → TPDOs → control →
+RPDOs; the round trip of this part is the floor of the first step.
 Part 2, the rig: `hilgate drives` and `hilgate run --clock realtime` (config/vcan-pa1.toml with
 `--interface unix`, `--set executive.rate_hz=R`) for each rate of `--rates` (default 2000 1000 500),
 `--duration` seconds of trajectory (default 1.0): outcome, cycles, overruns, lateness median/p99, compute
@@ -49,6 +52,75 @@ while time.monotonic() < t_end:
             sys.exit(0)
         b.send(make_message(m.arbitration_id + 0x100, bytes(m.data), fd=True))
 """
+
+
+_SHM_ECHO = r"""
+import struct, sys, time
+from multiprocessing import resource_tracker, shared_memory
+shm = shared_memory.SharedMemory(name=sys.argv[1])
+resource_tracker.unregister(shm._name, "shared_memory")  # the parent made it and unlinks it (Python 3.11)
+box = shm.buf
+seq = box[0:16].cast("q")  # [0]: the parent's sequence number, [1]: the echo's
+frame = struct.Struct("=IB3x8s")
+print("ready", flush=True)
+last = 0
+t_end = time.monotonic() + 120
+while time.monotonic() < t_end:
+    k = seq[0]
+    if k == last:
+        continue
+    if k < 0:
+        break
+    can_id, dlc, data = frame.unpack_from(box, 16)
+    frame.pack_into(box, 32, can_id + 0x100, dlc, data)
+    last = seq[1] = k
+seq.release()
+del box
+shm.close()
+"""
+
+
+def shm_round_trip(pings: int, env: dict[str, str]) -> dict[str, float]:
+    """The echo of one frame through shared memory, both sides spinning (see the module docstring)."""
+    import struct
+    from multiprocessing import shared_memory
+
+    shm = shared_memory.SharedMemory(create=True, size=64)
+    box = shm.buf
+    assert box is not None  # (None only after close)
+    seq = box[0:16].cast("q")
+    child: subprocess.Popen[str] | None = None
+    try:
+        seq[0] = seq[1] = 0
+        child = subprocess.Popen([sys.executable, "-c", _SHM_ECHO, shm.name], stdout=subprocess.PIPE, text=True,
+                                 env=env, cwd=str(REPO))
+        assert child.stdout is not None
+        if child.stdout.readline().strip() != "ready":
+            raise RuntimeError("shared-memory echo child did not start")
+        frame = struct.Struct("=IB3x8s")
+        rtt: list[float] = []
+        for k in range(1, pings + 1):
+            t0 = time.perf_counter()
+            frame.pack_into(box, 16, 0x080, 0, b"")
+            seq[0] = k
+            while seq[1] != k:
+                if time.perf_counter() - t0 > 1.0:
+                    break
+            rtt.append((time.perf_counter() - t0) * 1e6)
+            if frame.unpack_from(box, 32)[0] != 0x180:
+                raise RuntimeError("shared-memory echo: wrong frame back")
+            time.sleep(0.0003)
+        seq[0] = -1
+        child.wait(30)
+        return _pct(rtt)
+    finally:
+        if child is not None and child.poll() is None:
+            child.kill()
+            child.wait(10)
+        seq.release()
+        del box
+        shm.close()
+        shm.unlink()
 
 
 def _pct(xs: list[float]) -> dict[str, float]:
@@ -142,6 +214,10 @@ def main() -> None:
             if not args.json:
                 print(f"round trip, {name:18s}: median {r['median']:7.1f}  p90 {r['p90']:7.1f}  "
                       f"p99 {r['p99']:7.1f}  max {r['max']:8.1f} us")
+        result["round_trip_us"]["shared memory"] = r = shm_round_trip(args.pings, env)
+        if not args.json:
+            print(f"round trip, {'shared memory':18s}: median {r['median']:7.1f}  p90 {r['p90']:7.1f}  "
+                  f"p99 {r['p99']:7.1f}  max {r['max']:8.1f} us")
         for rate in args.rates:
             row = rig_run(rate, args.duration, env, work)
             result["rig"].append(row)
