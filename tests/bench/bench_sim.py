@@ -291,6 +291,7 @@ FIGURES = [
     ("realtime overruns", ("realtime", "overruns")),
     ("kinematics fk median µs", ("kinematics", "fk_median_us")),
     ("kinematics ik median µs", ("kinematics", "ik_median_us")),
+    ("kinematics fk (cycle's form) median µs", ("kinematics", "fk_into_median_us")),
     ("start-up cold s", ("startup", "cold_s")),
     ("start-up warm s", ("startup", "warm_s")),
     ("start-up warm, bytecode s", ("startup", "warm_bytecode_s")),

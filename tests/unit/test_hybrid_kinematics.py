@@ -433,7 +433,7 @@ def test_noise_study(kin):
 
 def test_kinematics_bench_reports_its_figures(desc):
     out = kinematics_bench(HybridKinematics(desc, "pa3"), 20, seed=2)
-    assert {"fk_median_us", "fk_iterations_median", "ik_median_us"} <= set(out)
-    assert out["fk_failures"] == 0
+    assert {"fk_median_us", "fk_iterations_median", "ik_median_us", "fk_into_median_us"} <= set(out)
+    assert out["fk_failures"] == 0 and out["fk_into_failures"] == 0
     assert 1 <= out["fk_iterations_median"] <= desc.fk.max_iterations
-    assert out["fk_median_us"] > 0.0 and out["ik_median_us"] > 0.0
+    assert out["fk_median_us"] > 0.0 and out["ik_median_us"] > 0.0 and out["fk_into_median_us"] > 0.0

@@ -87,7 +87,9 @@ def kinematics_bench(kin: HybridKinematics, n: int, seed: int, *, step_m: float 
     step_m and step_rad away (1 m/s and 10 rad/s at 2 kHz by default) with the redundant parameters up to
     0.1 % of their range away. Garbage collection is off while timing. The kernels are compiled first, as
     the motion task compiles them before any cycle (compiled.compile_all). Returns fk_median_us,
-    fk_p99_us, fk_iterations_median, fk_iterations_max, fk_failures, ik_median_us, platform, n.
+    fk_p99_us, fk_iterations_median, fk_iterations_max, fk_failures, ik_median_us, platform, n, and
+    fk_into_median_us: the same solves in the cycle's form (`forward_into`: the solution written into
+    preallocated arrays, nothing allocated), timed in the same loop, and its failures (fk_into_failures).
     """
     compiled.compile_all(("hilgate.machines.hybrid.kernels",))
     rng = np.random.default_rng(seed)
@@ -95,21 +97,28 @@ def kinematics_bench(kin: HybridKinematics, n: int, seed: int, *, step_m: float 
     samples = [kin.sample_pose(rng) for _ in range(n)]
     guesses = [_neighbour(p, rng, step_m, step_rad, 0.001 * (hi - lo)) for p, _ in samples]
     fk_ns: list[int] = []
+    fk_into_ns: list[int] = []
     ik_ns: list[int] = []
+    out = Pose(np.empty(3), np.empty((3, 3)), np.empty(3))
+    thetas = [np.ascontiguousarray(theta, dtype=np.float64) for _, theta in samples]
     iterations: list[int] = []
-    failures = 0
+    failures = into_failures = 0
     clock = time.perf_counter_ns
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for (pose, theta), guess in zip(samples, guesses, strict=True):
+        for (pose, theta), guess, theta_f64 in zip(samples, guesses, thetas, strict=True):
             t0 = clock()
             res = kin.forward(theta, guess)
             t1 = clock()
             kin.inverse(pose)
             t2 = clock()
+            code = kin.forward_into(theta_f64, guess, out)[0]
+            t3 = clock()
+            into_failures += code != 0
             fk_ns.append(t1 - t0)
             ik_ns.append(t2 - t1)
+            fk_into_ns.append(t3 - t2)
             iterations.append(res.iterations)
             failures += not res.ok
     finally:
@@ -125,4 +134,6 @@ def kinematics_bench(kin: HybridKinematics, n: int, seed: int, *, step_m: float 
         "fk_iterations_max": max(iterations),
         "fk_failures": failures,
         "ik_median_us": statistics.median(ik_ns) / 1000.0,
+        "fk_into_median_us": statistics.median(fk_into_ns) / 1000.0,
+        "fk_into_failures": into_failures,
     }
