@@ -20,6 +20,8 @@ from hilgate.executive import Executive, Fault, Phase
 from hilgate.record_kernels import BUS_FIELDS, BUS_KINDS, pack_bus, row_plan
 from hilgate.records import EventLog, FieldSpec, FrameLog, RecordWriter
 
+FRAME_LOG_DRAIN_CYCLES = 8  # cycles between the frame log's drains (`RunRecorder.on_idle`)
+
 
 class RunRecorder:
     """Executive hook: one record row per cycle (fieldbus values, the task's estimate and reference, and the
@@ -27,7 +29,10 @@ class RunRecorder:
     "fault"`, with its cycle, time, source, cause, node, code) and every executive event (phase, reaction,
     quick-stopped, emcy, ...), one JSON object a line, written and flushed when it happens, so that a killed
     gateway leaves them all on disk (events are rare: a phase change, a fault). `frame_log` (optional) is
-    drained between cycles (`on_idle`: in realtime in the slack before the next deadline), never in a cycle.
+    drained between cycles (`on_idle`: in realtime in the slack before the next deadline), never in a cycle,
+    once every FRAME_LOG_DRAIN_CYCLES cycles (a drain's own cost is paid once for them; the lines are the same:
+    the frames of a drain are written in their time order, and the log writes 64 KiB at a time anyway), and at
+    the end (`close`).
     Inputs: `on_cycle` / `on_fault` (outside the timed compute). Outputs: the files, `faults`, `ns` (time
     spent filling rows), `idle_ns` (time spent draining the frame log between cycles)."""
 
@@ -68,6 +73,7 @@ class RunRecorder:
 
     ns = 0
     idle_ns = 0
+    _idle_calls = 0  # on_idle calls since the frame log's last drain
 
     def on_cycle(self, k: int, now_s: float, ex: Executive) -> None:
         t0 = time.perf_counter_ns()
@@ -106,8 +112,13 @@ class RunRecorder:
             self._extra_fill(self.writer.cols, i)
 
     def on_idle(self) -> None:
-        """Between cycles (the loop's idle time): encode the frames seen since the last call into the frame log."""
+        """Between cycles (the loop's idle time): every FRAME_LOG_DRAIN_CYCLES calls, take the frames seen since
+        the last drain into the frame log."""
         if self.frame_log is not None:
+            self._idle_calls += 1
+            if self._idle_calls < FRAME_LOG_DRAIN_CYCLES:
+                return
+            self._idle_calls = 0
             t0 = time.perf_counter_ns()
             self.frame_log.drain()
             self.idle_ns += time.perf_counter_ns() - t0
