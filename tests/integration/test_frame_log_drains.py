@@ -24,7 +24,11 @@ def _run(out: Path, taken: list[int] | None = None) -> tuple[bytes, int, int]:
         sim.configure()
         sim.arm()
         if taken is not None:
-            sim.post_cycle_hooks.append(lambda s, k, now_s: taken.append(log.frames) is None)
+            def note(s: object, k: int, now_s: float) -> bool:
+                taken.append(log.frames)
+                return True
+
+            sim.post_cycle_hooks.append(note)
         sim.run()
         sim.shutdown()
     finally:
