@@ -30,15 +30,16 @@ class RunRecorder:
     quick-stopped, emcy, ...), one JSON object a line, written and flushed when it happens, so that a killed
     gateway leaves them all on disk (events are rare: a phase change, a fault). `frame_log` (optional) is
     drained between cycles (`on_idle`: in realtime in the slack before the next deadline), never in a cycle,
-    once every FRAME_LOG_DRAIN_CYCLES cycles (a drain's own cost is paid once for them; the lines are the same:
-    the frames of a drain are written in their time order, and the log writes 64 KiB at a time anyway), and at
-    the end (`close`).
+    once every `frame_log_drain_cycles` cycles (default FRAME_LOG_DRAIN_CYCLES: a drain's own cost is paid once
+    for them, where the idle work is on the lockstep loop's path; the lines are the same: the frames of a drain
+    are written in their time order, and the log writes 64 KiB at a time anyway), and at the end (`close`).
     Inputs: `on_cycle` / `on_fault` (outside the timed compute). Outputs: the files, `faults`, `ns` (time
     spent filling rows), `idle_ns` (time spent draining the frame log between cycles)."""
 
     def __init__(self, out: Path, task: Any, master: Any, *, frame_log: FrameLog | None, header: dict[str, Any],
                  extra_fields: Sequence[FieldSpec] = (),
-                 extra_fill: Callable[[dict[str, np.ndarray], int], None] | None = None) -> None:
+                 extra_fill: Callable[[dict[str, np.ndarray], int], None] | None = None,
+                 frame_log_drain_cycles: int | None = None) -> None:
         n = len(master.position_rad)
         fields = [("cycle", "i8", ()), ("time_s", "f8", ()), ("phase", "u1", ()), ("k_motion", "i8", ()),
                   ("theta", "f8", (n,)), ("dtheta", "f8", (n,)), ("torque_cmd", "f8", (n,)),
@@ -51,6 +52,8 @@ class RunRecorder:
         # extra_fill fills the extra columns only: with none there is nothing to call
         self._extra_fill = extra_fill if extra_fields else None
         self.frame_log = frame_log
+        self.frame_log_drain_cycles = max(1, int(FRAME_LOG_DRAIN_CYCLES if frame_log_drain_cycles is None
+                                                 else frame_log_drain_cycles))
         self.faults: list[Fault] = []
         self._phase_code = {p: i for i, p in enumerate(Phase)}
         # The compiled row fill (the same bytes as fill_row): the fieldbus columns in one call, the task's in
@@ -112,11 +115,11 @@ class RunRecorder:
             self._extra_fill(self.writer.cols, i)
 
     def on_idle(self) -> None:
-        """Between cycles (the loop's idle time): every FRAME_LOG_DRAIN_CYCLES calls, take the frames seen since
+        """Between cycles (the loop's idle time): every `frame_log_drain_cycles` calls, take the frames seen since
         the last drain into the frame log."""
         if self.frame_log is not None:
             self._idle_calls += 1
-            if self._idle_calls < FRAME_LOG_DRAIN_CYCLES:
+            if self._idle_calls < self.frame_log_drain_cycles:
                 return
             self._idle_calls = 0
             t0 = time.perf_counter_ns()

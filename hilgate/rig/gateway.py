@@ -133,8 +133,10 @@ def build_gateway(rig: Rig, buses: Mapping[str, can.BusABC], *, out_dir: Path | 
         head = {**machine.record_header(rig, task), "axis_names": [a.name for a in rig.axes],
                 "rate_hz": rig.executive.rate_hz, "config_digest": rig.digest(), **(header or {})}
         fields, fill = record_extra if record_extra is not None else ((), None)
+        # in realtime the idle work runs in the slack before a deadline: small drains, one every cycle
         recorder = RunRecorder(out_dir, task, master, frame_log=frame_log, header=head, extra_fields=fields,
-                               extra_fill=fill)
+                               extra_fill=fill,
+                               frame_log_drain_cycles=1 if rig.executive.clock == "realtime" else None)
         hooks.append(recorder)
     telemetry = None
     if rig.telemetry.enabled:  # the telemetry stack (Zenoh sessions, codecs) is imported only then

@@ -1,5 +1,6 @@
-"""The frame log of a sim is drained every FRAME_LOG_DRAIN_CYCLES cycles (RunRecorder.on_idle) and at the end: the
-file is the one a drain after every cycle writes, and no frame is left out."""
+"""The frame log of a lockstep sim is drained every FRAME_LOG_DRAIN_CYCLES cycles (RunRecorder.on_idle) and at the
+end: the file is the one a drain after every cycle writes, and no frame is left out. In realtime (the idle work in
+the slack before a deadline) it is drained every cycle."""
 
 from __future__ import annotations
 
@@ -50,3 +51,13 @@ def test_drains_every_few_cycles_write_the_file_of_a_drain_every_cycle(tmp_path:
     changed = [k for k in range(1, len(taken)) if taken[k] != taken[k - 1]]
     assert len(taken) > 3 * n and changed
     assert all(k % n == 0 for k in changed), changed
+
+
+@pytest.mark.parametrize(("clock", "expected"), [("lockstep", recorder.FRAME_LOG_DRAIN_CYCLES), ("realtime", 1)])
+def test_the_clock_sets_how_often_the_log_is_drained(tmp_path: Path, clock: str, expected: int) -> None:
+    sim = build_sim(SimOptions(config=ROOT / "config" / "hybrid-pa1.toml", clock=clock, duration_s=0.03,
+                               out_dir=tmp_path, progress=False, plots=False, frame_log=True))
+    try:
+        assert sim.recorder is not None and sim.recorder.frame_log_drain_cycles == expected
+    finally:
+        sim.close()
