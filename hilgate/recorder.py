@@ -52,8 +52,10 @@ class RunRecorder:
         # extra_fill fills the extra columns only: with none there is nothing to call
         self._extra_fill = extra_fill if extra_fields else None
         self.frame_log = frame_log
-        self.frame_log_drain_cycles = max(1, int(FRAME_LOG_DRAIN_CYCLES if frame_log_drain_cycles is None
-                                                 else frame_log_drain_cycles))
+        every = FRAME_LOG_DRAIN_CYCLES if frame_log_drain_cycles is None else frame_log_drain_cycles
+        if every < 1:
+            raise ValueError(f"frame_log_drain_cycles (={every}) must be >= 1")
+        self.frame_log_drain_cycles = every
         self.faults: list[Fault] = []
         self._phase_code = {p: i for i, p in enumerate(Phase)}
         # The compiled row fill (the same bytes as fill_row): the fieldbus columns in one call, the task's in

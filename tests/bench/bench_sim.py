@@ -96,20 +96,20 @@ def _fixed_work(n: int = 40) -> int:
 
 
 def host_spread(repeats: int = CALIBRATION_REPEATS) -> dict[str, float]:
-    """Median, p99, p99.9 (µs) of `_fixed_work` timed `repeats` times, and p99 / median."""
+    """Median, p99, p99.9 (µs) of `_fixed_work` timed `repeats` times, and p99 / median: percentiles as the
+    cycle's figures have them (`CycleStats.summary`: numpy's, interpolated)."""
+    import numpy as np
+
     clock = time.perf_counter_ns
-    times = []
+    times = np.empty(repeats, dtype=np.int64)
     for _ in range(100):  # (warm)
         _fixed_work()
-    for _ in range(repeats):
+    for i in range(repeats):
         t0 = clock()
         _fixed_work()
-        times.append(clock() - t0)
-    times.sort()
-    med = times[len(times) // 2] / 1000.0
-    p99 = times[int(0.99 * (len(times) - 1))] / 1000.0
-    return {"median": med, "p99": p99, "p99_9": times[int(0.999 * (len(times) - 1))] / 1000.0,
-            "p99_over_median": p99 / med}
+        times[i] = clock() - t0
+    med, p99, p99_9 = (float(x) / 1000.0 for x in np.percentile(times, [50, 99, 99.9]))
+    return {"median": med, "p99": p99, "p99_9": p99_9, "p99_over_median": p99 / med}
 
 
 def in_process(duration_s: float | None, realtime_s: float) -> dict[str, Any]:

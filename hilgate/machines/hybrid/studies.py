@@ -100,20 +100,19 @@ def kinematics_bench(kin: HybridKinematics, n: int, seed: int, *, step_m: float 
     fk_into_ns: list[int] = []
     ik_ns: list[int] = []
     out = Pose(np.empty(3), np.empty((3, 3)), np.empty(3))
-    thetas = [np.ascontiguousarray(theta, dtype=np.float64) for _, theta in samples]
     iterations: list[int] = []
     failures = into_failures = 0
     clock = time.perf_counter_ns
     was_enabled = gc.isenabled()
     gc.disable()
     try:
-        for (pose, theta), guess, theta_f64 in zip(samples, guesses, thetas, strict=True):
+        for (pose, theta), guess in zip(samples, guesses, strict=True):
             t0 = clock()
             res = kin.forward(theta, guess)
             t1 = clock()
             kin.inverse(pose)
             t2 = clock()
-            code = kin.forward_into(theta_f64, guess, out)[0]
+            code = kin.forward_into(theta, guess, out)[0]
             t3 = clock()
             into_failures += code != 0
             fk_ns.append(t1 - t0)
